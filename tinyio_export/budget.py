@@ -1,0 +1,57 @@
+"""The paper's budget (models/<arch>/budget.toml) and the check of a profile against it."""
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .paths import budget_file
+
+METRICS = ("params", "flops", "peak_memory_mb")
+
+
+class BudgetError(Exception):
+    """An unreadable or incomplete budget file."""
+
+
+@dataclass(frozen=True)
+class Budget:
+    arch: str
+    source: str
+    limits: dict[str, float]
+    paper: dict[str, dict[str, float]] = field(default_factory=dict)  # form -> metric -> value
+    path: Path | None = None
+
+
+def load_budget(path: str | os.PathLike | None = None, *, arch: str = "tinyio") -> Budget:
+    """Read a budget TOML; with no path, the bundled one of `arch`."""
+    path = Path(path) if path is not None else budget_file(arch)
+    try:
+        data: dict[str, Any] = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise BudgetError(f"{path}: no such budget file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise BudgetError(f"{path}: not valid TOML ({exc})") from None
+    limits = data.get("limits", {})
+    missing = [m for m in METRICS if m not in limits]
+    if missing:
+        raise BudgetError(f"{path}: [limits] lacks {', '.join(missing)}")
+    return Budget(
+        arch=str(data.get("arch", arch)), source=str(data.get("source", "")),
+        limits={m: float(limits[m]) for m in METRICS}, paper=dict(data.get("paper", {})), path=path,
+    )
+
+
+def check_budget(figures: dict[str, float], budget: Budget) -> dict[str, dict[str, Any]]:
+    """Per metric: value, limit, ratio and whether it is within the limit."""
+    out = {}
+    for metric in METRICS:
+        value, limit = float(figures[metric]), budget.limits[metric]
+        out[metric] = {"value": value, "limit": limit, "ratio": value / limit, "ok": value <= limit}
+    return out
+
+
+def within_budget(checks: dict[str, dict[str, Any]]) -> bool:
+    return all(check["ok"] for check in checks.values())
