@@ -62,6 +62,100 @@ def _cmd_fuse(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ---------------------------------------------------------------------------------------- simulate
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .console import Progress
+    from .data.simulate import simulate_dataset
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise UsageError(f"{out} is not empty; pass --force to add to or replace its sequences")
+    bar = Progress(args.sequences, "simulating")
+    paths = simulate_dataset(out, sequences=args.sequences, minutes=args.minutes, seed=args.seed,
+                             progress=lambda i, n: bar.update(1))
+    bar.close()
+    hours = args.sequences * args.minutes / 60
+    if args.json:
+        _dump_json({"out": str(out), "sequences": [str(p) for p in paths], "hours": hours, "seed": args.seed})
+    else:
+        print(f"wrote {len(paths)} sequences ({hours:.2f} h at 200 Hz, seed {args.seed}) to {out}")
+    return EXIT_OK
+
+
+# ------------------------------------------------------------------------------------------- train
+def _load_windows(path: str, window: int, step: int):
+    from tinyio_runtime.ronin import SequenceFormatError
+
+    from .data.windows import load_window_set
+
+    try:
+        return load_window_set(path, window, step)
+    except SequenceFormatError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from .data.windows import window_set
+    from .train import TrainSettings, train
+
+    data = _load_windows(args.data, 200, args.step)
+    if args.val_data:
+        train_set, val_set = data, _load_windows(args.val_data, 200, args.step)
+    else:  # hold out the last tenth of the sequences (at least one) for validation
+        from tinyio_runtime.ronin import load_sequences
+
+        seqs = load_sequences(args.data)
+        if len(seqs) < 2:
+            raise UsageError("need --val-data, or at least two sequences in --data to hold one out")
+        n_val = max(1, len(seqs) // 10)
+        train_set, val_set = window_set(seqs[:-n_val], 200, args.step), window_set(seqs[-n_val:], 200, args.step)
+    settings = TrainSettings(arch=args.arch, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+                             seed=args.seed, threads=args.threads, plateau_patience=args.patience,
+                             max_batches_per_epoch=args.max_batches)
+    out = Path(args.out)
+    if out.exists() and not (args.force or args.resume):
+        raise UsageError(f"{out} exists; pass --force to overwrite it (or --resume to continue its run)")
+    try:
+        provenance = {"data": str(args.data), "val_data": args.val_data, "windows": len(train_set),
+                      "step": args.step, "command": "tinyio-export " + " ".join(sys.argv[1:])}
+        result = train(train_set, val_set, out, settings, resume=args.resume, provenance=provenance)
+    except ValueError as exc:  # empty data, a resume file of other settings
+        raise UsageError(str(exc)) from None
+    if args.json:
+        _dump_json(result)
+    else:
+        print(f"wrote {result['out']} (best validation MSE {result['best_val_loss']:.4f} after "
+              f"{len(result['history'])} epochs)")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------------------- evaluate
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from tinyio_runtime.ronin import SequenceFormatError, load_sequences
+
+    from .console import table
+    from .data.bundled import bundled_sequences_dir
+    from .evaluate import evaluate_sequences, predictor_for
+
+    data = args.data or bundled_sequences_dir("heldout")
+    try:
+        sequences = load_sequences(data)
+    except SequenceFormatError as exc:
+        raise UsageError(str(exc)) from None
+    predict, source = predictor_for(args.model, threads=args.threads)
+    result = {"model": source, "data": str(data), **evaluate_sequences(predict, sequences, step=args.step)}
+    if args.json:
+        _dump_json(result)
+    else:
+        rows = [[r["sequence"], r["frames"], f"{r['ate']:.3f}", f"{r['rte']:.3f}", f"{r['pde']:.4f}"]
+                for r in result["sequences"]]
+        m = result["mean"]
+        rows.append(["mean", "", f"{m['ate']:.3f}", f"{m['rte']:.3f}", f"{m['pde']:.4f}"])
+        print(f"{source} on {data} (RoNIN trajectory reconstruction, metres)\n")
+        print(table(["sequence", "frames", "ATE", "RTE", "PDE"], rows))
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------------------- the parser
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -88,6 +182,47 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_fuse)
+
+    p = sub.add_parser("simulate", help="write synthetic phone IMU sequences in RoNIN's layout",
+                       description="Simulate pedestrians carrying a phone (hand, pocket, bag) and write "
+                                   "RoNIN-layout sequence folders (data.hdf5 + info.json).")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--sequences", type=int, default=10)
+    p.add_argument("--minutes", type=float, default=5.0, help="minutes per sequence")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("train", help="train or fine-tune TinyIO / R-ResNet on RoNIN-layout data",
+                       description="Adam, MSE, ReduceLROnPlateau; stops when the learning rate falls below 1e-6 "
+                                   "or at --epochs. Resumable (--resume) and deterministic for a seed on CPU.")
+    p.add_argument("--data", required=True, help="folder of RoNIN-layout sequences")
+    p.add_argument("--val-data", help="validation sequences (default: the last tenth of --data)")
+    p.add_argument("--out", required=True, help="checkpoint to write")
+    p.add_argument("--arch", choices=["tinyio", "r-resnet"], default="tinyio")
+    p.add_argument("--epochs", type=int, default=40)
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--patience", type=int, default=3, help="ReduceLROnPlateau patience (epochs)")
+    p.add_argument("--step", type=int, default=10, help="window step in frames")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a shared 2-core CPU)")
+    p.add_argument("--max-batches", type=int, help="cap batches per epoch (quick runs)")
+    p.add_argument("--resume", action="store_true", help="continue from <out>.resume")
+    p.add_argument("--force", action="store_true", help="overwrite --out")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("evaluate", help="ATE, RTE, PDE of a checkpoint or exported model on sequences",
+                       description="Per-sequence and mean ATE, RTE and PDE (RoNIN's definitions and "
+                                   "trajectory reconstruction) of a .pt checkpoint or an .onnx/.ort file.")
+    p.add_argument("model", nargs="?", help="checkpoint or .onnx/.ort (default: the bundled checkpoint)")
+    p.add_argument("--data", help="folder of RoNIN-layout sequences (default: the bundled held-out sequences)")
+    p.add_argument("--step", type=int, default=10)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

@@ -1,0 +1,215 @@
+"""Loading an exported TinyIO ONNX model and running it on ONNX Runtime.
+
+The exported model takes ``imu`` float32 ``[batch, 6, window]`` (gyro xyz rad/s,
+accel xyz m/s^2 incl. gravity, gravity-aligned frame) and returns ``velocity``
+float32 ``[batch, 2]`` (m/s, xy).  Its ONNX ``metadata_props`` carry the
+window, step, sample rate, channel order and frame (``tinyio.*`` keys).
+
+Only the standard library, numpy and onnxruntime are used here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from typing import Any, Dict, Optional, Sequence, Tuple
+
+import numpy as np
+import onnxruntime as ort
+
+EXPECTED_CHANNELS: Tuple[str, ...] = (
+    "gyro_x", "gyro_y", "gyro_z", "accel_x", "accel_y", "accel_z",
+)
+EXPECTED_FRAME = "gravity_aligned_game_rv"
+
+META_WINDOW = "tinyio.window"
+META_STEP = "tinyio.step"
+META_RATE = "tinyio.sample_rate_hz"
+META_CHANNELS = "tinyio.channels"
+META_FRAME = "tinyio.frame"
+
+
+class ModelMetadataError(ValueError):
+    """The model lacks (or has inconsistent) metadata needed to run it."""
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What the runtime needs to know about an exported model."""
+
+    window: int
+    step: int
+    sample_rate_hz: float
+    channels: Tuple[str, ...]
+    frame: str
+    batch: Optional[int]  # fixed batch size, or None for a dynamic batch axis
+    input_name: str
+    output_name: str
+    version: Optional[str] = None
+    source_sha256: Optional[str] = None
+    units: Optional[Dict[str, Any]] = None
+    config: Optional[Dict[str, Any]] = None
+    metadata: Dict[str, str] = field(default_factory=dict)
+
+    @property
+    def fixed_batch(self) -> bool:
+        return self.batch is not None
+
+    @property
+    def step_seconds(self) -> float:
+        return self.step / self.sample_rate_hz
+
+    @property
+    def window_seconds(self) -> float:
+        return self.window / self.sample_rate_hz
+
+
+def load_session(path, providers: Optional[Sequence] = None, threads: int = 1) -> ort.InferenceSession:
+    """Open ``path`` as an ONNX Runtime session.
+
+    ``threads`` sets the intra-op thread count (inter-op is always 1, sequential
+    execution); ``providers`` defaults to ``["CPUExecutionProvider"]``.
+    Raises ``FileNotFoundError`` if the file does not exist and ``ValueError``
+    if ONNX Runtime cannot load it.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"model file not found: {path}")
+    threads = int(threads)
+    if threads < 1:
+        raise ValueError(f"threads must be >= 1, got {threads}")
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.log_severity_level = 3
+    if providers is None:
+        providers = ["CPUExecutionProvider"]
+    try:
+        return ort.InferenceSession(path, sess_options=so, providers=list(providers))
+    except Exception as exc:  # onnxruntime raises its own exception types
+        raise ValueError(f"cannot load ONNX model {path}: {exc}".splitlines()[0]) from exc
+
+
+def _static_dim(d) -> Optional[int]:
+    return int(d) if isinstance(d, (int, np.integer)) and int(d) > 0 else None
+
+
+def _parse_json(s: Optional[str]):
+    if s is None:
+        return None
+    try:
+        return json.loads(s)
+    except ValueError:
+        return None
+
+
+def read_model_info(
+    session: ort.InferenceSession,
+    *,
+    window: Optional[int] = None,
+    step: Optional[int] = None,
+    sample_rate_hz: Optional[float] = None,
+) -> ModelInfo:
+    """Read :class:`ModelInfo` from the session's metadata; explicit arguments override.
+
+    ``window`` falls back to the input's static time dimension.  ``step`` and
+    ``sample_rate_hz`` must come from metadata or arguments, otherwise
+    :class:`ModelMetadataError` is raised.  A model whose metadata declares a
+    channel order or frame other than the one this runtime produces is refused.
+    """
+    meta = dict(session.get_modelmeta().custom_metadata_map or {})
+    inputs, outputs = session.get_inputs(), session.get_outputs()
+    if len(inputs) != 1 or len(outputs) < 1:
+        raise ModelMetadataError(
+            f"expected a model with one input and one output, got {len(inputs)} inputs, {len(outputs)} outputs")
+    inp, out = inputs[0], outputs[0]
+    shape = list(inp.shape)
+    if len(shape) != 3:
+        raise ModelMetadataError(f"model input {inp.name!r} has shape {shape}, expected [batch, 6, window]")
+    if _static_dim(shape[1]) not in (None, 6):
+        raise ModelMetadataError(f"model input {inp.name!r} has {shape[1]} channels, expected 6")
+    if inp.type != "tensor(float)":
+        raise ModelMetadataError(f"model input {inp.name!r} is {inp.type}, expected tensor(float)")
+    batch = _static_dim(shape[0])
+    shape_window = _static_dim(shape[2])
+
+    def _num(key, value, conv):
+        if value is not None:
+            return conv(value)
+        if key in meta:
+            try:
+                return conv(meta[key])
+            except ValueError:
+                raise ModelMetadataError(f"metadata {key}={meta[key]!r} is not a number") from None
+        return None
+
+    w = _num(META_WINDOW, window, int)
+    if w is None:
+        w = shape_window
+    st = _num(META_STEP, step, int)
+    rate = _num(META_RATE, sample_rate_hz, float)
+    missing = [name for name, v in (("window", w), ("step", st), ("sample_rate_hz", rate)) if v is None]
+    if missing:
+        raise ModelMetadataError(
+            "model has no TinyIO metadata for " + ", ".join(missing)
+            + " (keys tinyio.window / tinyio.step / tinyio.sample_rate_hz); "
+            "pass them explicitly, e.g. DeadReckoner(model, window=200, step=10, sample_rate_hz=200)")
+    if w < 2 or st < 1 or not (rate > 0 and np.isfinite(rate)):
+        raise ModelMetadataError(f"invalid window/step/rate: window={w} step={st} sample_rate_hz={rate}")
+    if shape_window is not None and shape_window != w:
+        raise ModelMetadataError(f"window={w} but the model input has a fixed time dimension of {shape_window}")
+
+    if META_CHANNELS in meta:
+        channels = tuple(c.strip() for c in meta[META_CHANNELS].split(","))
+        if channels != EXPECTED_CHANNELS:
+            raise ModelMetadataError(
+                f"model expects channels {','.join(channels)}; this runtime produces {','.join(EXPECTED_CHANNELS)}")
+    else:
+        channels = EXPECTED_CHANNELS
+    frame = meta.get(META_FRAME, EXPECTED_FRAME)
+    if frame != EXPECTED_FRAME:
+        raise ModelMetadataError(f"model expects input frame {frame!r}; this runtime produces {EXPECTED_FRAME!r}")
+
+    return ModelInfo(
+        window=w, step=st, sample_rate_hz=rate, channels=channels, frame=frame, batch=batch,
+        input_name=inp.name, output_name=out.name,
+        version=meta.get("tinyio.version"), source_sha256=meta.get("tinyio.source_sha256"),
+        units=_parse_json(meta.get("tinyio.units")), config=_parse_json(meta.get("tinyio.config")),
+        metadata=meta,
+    )
+
+
+def run_windows(session: ort.InferenceSession, X, info: Optional[ModelInfo] = None,
+                max_batch: Optional[int] = None) -> np.ndarray:
+    """Run the model on windows ``X`` ``(M, 6, window)``; returns velocities ``(M, 2)`` float32.
+
+    With a dynamic batch axis all windows go in one call (or in chunks of
+    ``max_batch``).  A fixed-batch model (e.g. the mobile variant, batch 1) is
+    called in chunks of its batch size, the last chunk zero-padded.
+    """
+    if info is None:
+        inp = session.get_inputs()[0]
+        in_name, out_name, batch = inp.name, session.get_outputs()[0].name, _static_dim(inp.shape[0])
+    else:
+        in_name, out_name, batch = info.input_name, info.output_name, info.batch
+    X = np.ascontiguousarray(X, dtype=np.float32)
+    if X.ndim != 3 or X.shape[1] != 6:
+        raise ValueError(f"windows must have shape (M, 6, window), got {X.shape}")
+    M = X.shape[0]
+    if M == 0:
+        return np.zeros((0, 2), np.float32)
+    chunk = batch if batch is not None else (int(max_batch) if max_batch else M)
+    if chunk >= M and (batch is None or batch == M):
+        return np.asarray(session.run([out_name], {in_name: X})[0], np.float32).reshape(M, 2)
+    out = np.empty((M, 2), np.float32)
+    for i in range(0, M, chunk):
+        xb = X[i:i + chunk]
+        n = xb.shape[0]
+        if batch is not None and n < batch:
+            pad = np.zeros((batch,) + X.shape[1:], np.float32)
+            pad[:n] = xb
+            xb = pad
+        out[i:i + n] = np.asarray(session.run([out_name], {in_name: xb})[0], np.float32).reshape(-1, 2)[:n]
+    return out

@@ -1,0 +1,425 @@
+"""Reader (and writer) for RoNIN sequence folders.
+
+A sequence folder holds ``data.hdf5`` and ``info.json``, read the way
+RoNIN's ``GlobSpeedSequence`` reads them (with the game rotation vector as
+the orientation source, as in RoNIN's test mode):
+
+* ``gyro  = synced/gyro_uncalib - info["imu_init_gyro_bias"]``
+* ``accel = info["imu_acce_scale"] * (synced/acce - info["imu_acce_bias"])``
+  (gravity kept)
+* ``init_rotor = pose/tango_ori[0] * info["start_calibration"] * conj(synced/game_rv[0])``
+  (computed on frame 0, *before* cutting at ``start_frame``)
+* ``features = [ori gyro ori*, ori accel ori*]`` with ``ori = init_rotor * game_rv``
+* everything is then cut at ``info.get("start_frame", 0)``.
+
+Quaternions are ``(w, x, y, z)``. ``h5py`` is imported lazily (install the
+``hdf5`` extra); nothing else beyond numpy is needed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from . import frames
+
+__all__ = [
+    "SequenceFormatError",
+    "RoninSequence",
+    "load_sequence",
+    "list_sequences",
+    "load_sequences",
+    "window_starts",
+    "make_windows",
+    "write_sequence",
+    "DATA_FILE",
+    "INFO_FILE",
+]
+
+DATA_FILE = "data.hdf5"
+INFO_FILE = "info.json"
+
+# dataset name -> trailing shape (None means 1-D (N,))
+_DATASETS = {
+    "synced/time": None,
+    "synced/gyro_uncalib": 3,
+    "synced/acce": 3,
+    "synced/game_rv": 4,
+    "pose/tango_pos": 3,
+    "pose/tango_ori": 4,
+}
+_INFO_KEYS = ("imu_init_gyro_bias", "imu_acce_scale", "imu_acce_bias", "start_calibration")
+
+
+class SequenceFormatError(ValueError):
+    """A RoNIN sequence folder is missing something or holds invalid values.
+
+    The message names the file and the field, e.g.
+    ``".../data.hdf5: synced/gyro_uncalib has shape (10, 2), expected (N, 3)"``.
+    """
+
+
+def _require_h5py():
+    try:
+        import h5py  # noqa: PLC0415  (lazy on purpose: optional dependency)
+    except ImportError as e:  # pragma: no cover - depends on the environment
+        raise ImportError(
+            "reading/writing RoNIN .hdf5 sequences needs h5py; "
+            "install it with `pip install h5py` or `pip install 'tinyio-runtime[hdf5]'`"
+        ) from e
+    return h5py
+
+
+@dataclass
+class RoninSequence:
+    """One RoNIN sequence, already cut at ``start_frame``.
+
+    ``ts`` (N,) seconds; ``gyro``/``accel`` (N, 3) calibrated, device frame;
+    ``game_rv`` (N, 4); ``gt_pos`` (N, 3) ground-truth (Tango) positions;
+    ``init_rotor`` (4,); ``features`` (N, 6) float64 global frame
+    ``[gyro xyz, accel xyz]``. Extras: ``info`` (the info.json dict),
+    ``orientations`` (N, 4) = ``init_rotor * game_rv``, ``gt_ori`` (N, 4)
+    Tango orientation.
+    """
+
+    name: str
+    path: Path
+    ts: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    game_rv: np.ndarray
+    gt_pos: np.ndarray
+    init_rotor: np.ndarray
+    features: np.ndarray
+    info: dict = field(default_factory=dict)
+    orientations: Optional[np.ndarray] = None
+    gt_ori: Optional[np.ndarray] = None
+
+    def __len__(self) -> int:
+        return int(self.ts.shape[0])
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.ts.shape[0])
+
+    @property
+    def duration(self) -> float:
+        return float(self.ts[-1] - self.ts[0])
+
+    def targets(self, window: int = 200) -> np.ndarray:
+        """Ground-truth xy velocity over ``window`` frames, ``(N - window, 2)`` float64.
+
+        ``targets[j] = (gt_pos[j + w] - gt_pos[j]) / (ts[j + w] - ts[j])``, xy
+        only (RoNIN ``glob_v`` with ``interval = window``).
+        """
+        w = int(window)
+        if not 1 <= w < self.n_frames:
+            raise ValueError(f"window must be in [1, {self.n_frames - 1}], got {window}")
+        dt = (self.ts[w:] - self.ts[:-w])[:, None]
+        return (self.gt_pos[w:, :2] - self.gt_pos[:-w, :2]) / dt
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _check_array(fname, key, arr, width, n=None):
+    """Validate one array; ``fname`` is the file named in the error."""
+    try:
+        a = np.asarray(arr, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise SequenceFormatError(f"{fname}: {key} is not numeric ({e})") from None
+    if width is None:
+        if a.ndim == 2 and a.shape[1] == 1:
+            a = a[:, 0]
+        if a.ndim != 1:
+            raise SequenceFormatError(f"{fname}: {key} has shape {a.shape}, expected (N,)")
+    elif a.ndim != 2 or a.shape[1] != width:
+        raise SequenceFormatError(f"{fname}: {key} has shape {a.shape}, expected (N, {width})")
+    if n is not None and a.shape[0] != n:
+        raise SequenceFormatError(
+            f"{fname}: {key} has {a.shape[0]} rows, expected N = {n} (the length of synced/time)"
+        )
+    bad = ~np.isfinite(a)
+    if bad.any():
+        row = int(np.argwhere(bad)[0][0])
+        raise SequenceFormatError(f"{fname}: {key} has non-finite values (first at row {row})")
+    return a
+
+
+def _check_quats(fname, key, q):
+    norms = np.linalg.norm(q, axis=1)
+    bad = (norms < 0.5) | (norms > 1.5)
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise SequenceFormatError(
+            f"{fname}: {key} row {row} has norm {norms[row]:.3g}, expected unit quaternions (w, x, y, z)"
+        )
+
+
+def _info_vector(fname, info, key, sizes):
+    if key not in info:
+        raise SequenceFormatError(f"{fname}: missing key {key!r}")
+    try:
+        v = np.asarray(info[key], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SequenceFormatError(f"{fname}: {key} is not numeric: {info[key]!r}") from None
+    if v.size not in sizes or v.ndim > 1:
+        raise SequenceFormatError(
+            f"{fname}: {key} has shape {v.shape}, expected "
+            + " or ".join("a scalar" if s == 1 else f"({s},)" for s in sizes)
+        )
+    if not np.all(np.isfinite(v)):
+        raise SequenceFormatError(f"{fname}: {key} has non-finite values")
+    return v.reshape(-1) if v.size > 1 else v.reshape(())
+
+
+def _validate(data_file, info_file, arrays: dict, info: dict):
+    """Check everything; return (arrays as float64, parsed info fields)."""
+    out = {}
+    ts = _check_array(data_file, "synced/time", arrays["synced/time"], None)
+    n = ts.shape[0]
+    if n < 2:
+        raise SequenceFormatError(f"{data_file}: synced/time has {n} samples, expected at least 2")
+    out["synced/time"] = ts
+    for key, width in _DATASETS.items():
+        if key != "synced/time":
+            out[key] = _check_array(data_file, key, arrays[key], width, n)
+    dt = np.diff(ts)
+    if np.any(dt <= 0):
+        k = int(np.argmax(dt <= 0))
+        raise SequenceFormatError(
+            f"{data_file}: synced/time is not strictly increasing "
+            f"(t[{k}] = {ts[k]!r}, t[{k + 1}] = {ts[k + 1]!r})"
+        )
+    _check_quats(data_file, "synced/game_rv", out["synced/game_rv"])
+    _check_quats(data_file, "pose/tango_ori", out["pose/tango_ori"])
+
+    if not isinstance(info, dict):
+        raise SequenceFormatError(f"{info_file}: expected a JSON object, got {type(info).__name__}")
+    parsed = {
+        "imu_init_gyro_bias": _info_vector(info_file, info, "imu_init_gyro_bias", (3,)),
+        "imu_acce_scale": _info_vector(info_file, info, "imu_acce_scale", (1, 3)),
+        "imu_acce_bias": _info_vector(info_file, info, "imu_acce_bias", (1, 3)),
+        "start_calibration": _info_vector(info_file, info, "start_calibration", (4,)),
+    }
+    if np.linalg.norm(parsed["start_calibration"]) < 1e-6:
+        raise SequenceFormatError(f"{info_file}: start_calibration is a zero quaternion")
+    sf = info.get("start_frame", 0)
+    if isinstance(sf, bool) or not isinstance(sf, (int, float)) or sf != int(sf):
+        raise SequenceFormatError(f"{info_file}: start_frame must be an integer, got {sf!r}")
+    sf = int(sf)
+    if not 0 <= sf <= n - 2:
+        raise SequenceFormatError(f"{info_file}: start_frame = {sf} out of range for N = {n} frames")
+    parsed["start_frame"] = sf
+    return out, parsed
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def _resolve_folder(path) -> Path:
+    p = Path(path)
+    if p.name in (DATA_FILE, INFO_FILE) and p.is_file():
+        p = p.parent
+    return p
+
+
+def _read_info(info_file: Path) -> dict:
+    if not info_file.is_file():
+        raise SequenceFormatError(f"{info_file}: file missing")
+    try:
+        with open(info_file, encoding="utf-8") as f:
+            return json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise SequenceFormatError(f"{info_file}: cannot read JSON ({e})") from None
+
+
+def _read_hdf5(data_file: Path) -> dict:
+    if not data_file.is_file():
+        raise SequenceFormatError(f"{data_file}: file missing")
+    h5py = _require_h5py()
+    arrays = {}
+    try:
+        f = h5py.File(data_file, "r")
+    except OSError as e:
+        raise SequenceFormatError(f"{data_file}: cannot open as HDF5 ({e})") from None
+    with f:
+        for key in _DATASETS:
+            group = key.split("/")[0]
+            if group not in f:
+                raise SequenceFormatError(f"{data_file}: missing group {group!r} (needed for {key})")
+            if key not in f:
+                raise SequenceFormatError(f"{data_file}: missing dataset {key}")
+            obj = f[key]
+            if not isinstance(obj, h5py.Dataset):
+                raise SequenceFormatError(f"{data_file}: {key} is not a dataset")
+            try:
+                arrays[key] = np.array(obj[()])
+            except (OSError, TypeError, ValueError) as e:
+                raise SequenceFormatError(f"{data_file}: cannot read {key} ({e})") from None
+    return arrays
+
+
+def load_sequence(path) -> RoninSequence:
+    """Load one sequence folder (or its ``data.hdf5``/``info.json`` path).
+
+    Reads everything into memory, validates, then builds the
+    :class:`RoninSequence`; raises :class:`SequenceFormatError` naming the
+    file and field on any problem.
+    """
+    folder = _resolve_folder(path)
+    data_file = folder / DATA_FILE
+    info_file = folder / INFO_FILE
+    if not folder.is_dir():
+        raise SequenceFormatError(f"{folder}: not a sequence folder (directory missing)")
+    info = _read_info(info_file)
+    raw = _read_hdf5(data_file)
+    arr, p = _validate(data_file, info_file, raw, info)
+
+    ts = arr["synced/time"]
+    gyro = arr["synced/gyro_uncalib"] - p["imu_init_gyro_bias"]
+    accel = p["imu_acce_scale"] * (arr["synced/acce"] - p["imu_acce_bias"])
+    game_rv = arr["synced/game_rv"]
+    tango_pos = arr["pose/tango_pos"]
+    tango_ori = arr["pose/tango_ori"]
+    init_rotor = frames.ronin_init_rotor(tango_ori[0], p["start_calibration"], game_rv[0])
+    features = frames.to_global_frame(init_rotor, game_rv, gyro, accel)
+    orientations = frames.quat_mul(init_rotor, game_rv)
+
+    s = p["start_frame"]
+    return RoninSequence(
+        name=folder.resolve().name,
+        path=folder,
+        ts=ts[s:].copy(),
+        gyro=gyro[s:].copy(),
+        accel=accel[s:].copy(),
+        game_rv=game_rv[s:].copy(),
+        gt_pos=tango_pos[s:].copy(),
+        init_rotor=init_rotor,
+        features=features[s:].copy(),
+        info=dict(info),
+        orientations=orientations[s:].copy(),
+        gt_ori=tango_ori[s:].copy(),
+    )
+
+
+def list_sequences(root) -> list:
+    """``[root]`` if ``root`` is a sequence folder, else its sorted subfolders holding ``data.hdf5``."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no such directory")
+    if (root / DATA_FILE).is_file():
+        return [root]
+    return sorted(p for p in root.iterdir() if p.is_dir() and (p / DATA_FILE).is_file())
+
+
+def load_sequences(root) -> list:
+    """Load every sequence of :func:`list_sequences`; ``FileNotFoundError`` if there are none."""
+    paths = list_sequences(root)
+    if not paths:
+        raise FileNotFoundError(f"{root}: no RoNIN sequence folders (with {DATA_FILE}) found")
+    return [load_sequence(p) for p in paths]
+
+
+# --------------------------------------------------------------------------- windows
+
+
+def window_starts(n_frames: int, window: int = 200, step: int = 10) -> np.ndarray:
+    """Window start frames as RoNIN's StridedSequenceDataset: ``range(0, n_frames - window, step)``.
+
+    (The target of window ``j`` needs frame ``j + window``, hence
+    ``n_frames - window`` targets.) Returns int64 ``(M,)``, possibly empty.
+    """
+    if int(window) < 1 or int(step) < 1:
+        raise ValueError("window and step must be >= 1")
+    return np.arange(0, max(int(n_frames) - int(window), 0), int(step), dtype=np.int64)
+
+
+def make_windows(seq: RoninSequence, window: int = 200, step: int = 10):
+    """Network inputs and targets for a sequence.
+
+    Returns ``X`` float32 ``(M, 6, window)`` (channels first: global-frame
+    gyro xyz, accel xyz), ``y`` float32 ``(M, 2)`` = ``seq.targets(window)[starts]``
+    and ``starts`` int64 ``(M,)`` from :func:`window_starts`.
+    """
+    window = int(window)
+    starts = window_starts(seq.n_frames, window, step)
+    if starts.size == 0:
+        return (
+            np.zeros((0, 6, window), np.float32),
+            np.zeros((0, 2), np.float32),
+            starts,
+        )
+    view = np.lib.stride_tricks.sliding_window_view(seq.features, window, axis=0)  # (N-w+1, 6, w)
+    X = np.ascontiguousarray(view[starts], dtype=np.float32)
+    y = seq.targets(window)[starts].astype(np.float32)
+    return X, y, starts
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def write_sequence(path, *, ts, gyro_uncalib, acce, game_rv, tango_pos, tango_ori, info: dict,
+                   validate: bool = True) -> Path:
+    """Write a sequence folder in RoNIN's layout (``data.hdf5`` + ``info.json``), atomically.
+
+    Files are written to a temporary sibling folder which is then renamed to
+    ``path`` (an existing folder at ``path`` is replaced). With
+    ``validate=True`` (default) the data are checked as :func:`load_sequence`
+    would, raising :class:`SequenceFormatError` before anything is written;
+    ``validate=False`` writes whatever it is given (for tests of broken
+    files). Returns ``Path(path)``.
+    """
+    h5py = _require_h5py()
+    path = Path(path)
+    arrays = {
+        "synced/time": ts,
+        "synced/gyro_uncalib": gyro_uncalib,
+        "synced/acce": acce,
+        "synced/game_rv": game_rv,
+        "pose/tango_pos": tango_pos,
+        "pose/tango_ori": tango_ori,
+    }
+    info = dict(info)
+    if validate:
+        _validate(path / DATA_FILE, path / INFO_FILE, arrays, info)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tag = uuid.uuid4().hex[:12]
+    tmp = path.parent / f".{path.name}.tmp-{tag}"
+    old = path.parent / f".{path.name}.old-{tag}"
+    tmp.mkdir()
+    try:
+        with h5py.File(tmp / DATA_FILE, "w") as f:
+            for key, a in arrays.items():
+                f.create_dataset(key, data=np.asarray(a))
+        with open(tmp / INFO_FILE, "w", encoding="utf-8") as f:
+            json.dump(info, f, indent=2, default=_json_default, allow_nan=not validate)
+            f.write("\n")
+        if path.exists():
+            os.rename(path, old)
+        os.rename(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if old.exists() and not path.exists():
+            os.rename(old, path)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+    return path
+

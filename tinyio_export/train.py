@@ -1,0 +1,128 @@
+"""Training (and fine-tuning) as in the paper and RoNIN: Adam 1e-4, MSE, ReduceLROnPlateau, stop below 1e-6.
+
+Deterministic for a fixed seed on CPU (seeded torch and numpy generators, fixed thread count);
+resumable: after every epoch the whole state goes to `<out>.resume` (atomically), and `resume=True`
+continues from it.
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from .checkpoint import atomic_write, save_checkpoint
+from .console import Progress, info
+from .data.windows import WindowSet, rotate_horizontally
+from .nets import ModelConfig, build_model, default_config
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    arch: str = "tinyio"
+    epochs: int = 40
+    batch_size: int = 128
+    lr: float = 1e-4
+    min_lr: float = 1e-6
+    plateau_patience: int = 3
+    plateau_factor: float = 0.1
+    seed: int = 0
+    threads: int = 1
+    max_batches_per_epoch: int | None = None  # cap for quick runs (tests, smoke checks)
+
+
+def _evaluate_loss(model: nn.Module, data: WindowSet, batch_size: int) -> float:
+    model.eval()
+    total, count = 0.0, 0
+    with torch.no_grad():
+        for start in range(0, len(data), 512):
+            x, y = data.batch(np.arange(start, min(start + 512, len(data))))
+            total += float(nn.functional.mse_loss(model(torch.from_numpy(x)), torch.from_numpy(y), reduction="sum"))
+            count += y.size
+    return total / max(count, 1)
+
+
+def train(
+    train_data: WindowSet, val_data: WindowSet, out: str | os.PathLike, settings: TrainSettings,
+    *, resume: bool = False, provenance: dict[str, Any] | None = None, progress: bool | None = None,
+    config: ModelConfig | None = None,
+) -> dict[str, Any]:
+    """Train a fresh model (or resume), write the best-validation model to `out`; returns the history.
+
+    `config` defaults to the paper's layout of `settings.arch`.
+    """
+    config = config or default_config(settings.arch)
+    if len(train_data) == 0 or len(val_data) == 0:
+        raise ValueError("training needs at least one training and one validation window")
+    out = Path(out)
+    resume_path = out.with_name(out.name + ".resume")
+    torch.set_num_threads(settings.threads)
+    torch.manual_seed(settings.seed)
+    model = build_model(config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
+    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimizer, mode="min", factor=settings.plateau_factor, patience=settings.plateau_patience)
+    state = {"epoch": 0, "best_val": float("inf"), "best_state": None, "history": []}
+    if resume and resume_path.is_file():
+        saved = torch.load(resume_path, map_location="cpu", weights_only=True)
+        mine, theirs = asdict(settings), dict(saved["settings"])
+        mine.pop("epochs"), theirs.pop("epochs")  # extending the epoch limit is what resuming is for
+        if mine != theirs:
+            changed = sorted(k for k in mine if mine[k] != theirs.get(k))
+            raise ValueError(f"{resume_path} was written with other settings ({', '.join(changed)}); remove it or match them")
+        model.load_state_dict(saved["model"])
+        optimizer.load_state_dict(saved["optimizer"])
+        scheduler.load_state_dict(saved["scheduler"])
+        torch.set_rng_state(saved["torch_rng"])
+        state = saved["state"]
+        info(f"resuming from {resume_path} after epoch {state['epoch']}")
+
+    while state["epoch"] < settings.epochs and optimizer.param_groups[0]["lr"] >= settings.min_lr:
+        epoch = state["epoch"]
+        rng = np.random.default_rng([settings.seed, epoch])  # per-epoch stream: resuming replays it exactly
+        order = rng.permutation(len(train_data))
+        n_batches = -(-len(order) // settings.batch_size)
+        if settings.max_batches_per_epoch:
+            n_batches = min(n_batches, settings.max_batches_per_epoch)
+        bar = Progress(n_batches, f"epoch {epoch + 1}/{settings.epochs}", enabled=progress)
+        model.train()
+        running, start_time = 0.0, time.perf_counter()
+        for b in range(n_batches):
+            rows = order[b * settings.batch_size:(b + 1) * settings.batch_size]
+            x, y = train_data.batch(rows)
+            x, y = rotate_horizontally(x, y, rng.uniform(0, 2 * np.pi, len(rows)))
+            loss = nn.functional.mse_loss(model(torch.from_numpy(x)), torch.from_numpy(y))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            running += loss.item()
+            bar.update(1, f"loss {running / (b + 1):.4f}")
+        bar.close()
+        val = _evaluate_loss(model, val_data, settings.batch_size)
+        scheduler.step(val)
+        record = {"epoch": epoch + 1, "train_loss": running / n_batches, "val_loss": val,
+                  "lr": optimizer.param_groups[0]["lr"], "seconds": time.perf_counter() - start_time}
+        state["history"].append(record)
+        if val < state["best_val"]:
+            state["best_val"] = val
+            state["best_state"] = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        state["epoch"] = epoch + 1
+        info(f"epoch {epoch + 1}: train {record['train_loss']:.4f}  val {val:.4f}  lr {record['lr']:.1e}  "
+             f"{record['seconds']:.0f} s")
+        payload = {"settings": asdict(settings), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                   "scheduler": scheduler.state_dict(), "torch_rng": torch.get_rng_state(), "state": state}
+        atomic_write(resume_path, lambda tmp: torch.save(payload, tmp))
+
+    best = build_model(config)
+    best.load_state_dict(state["best_state"])
+    save_checkpoint(out, best.eval(), provenance={
+        "made_by": "train", "settings": asdict(settings), "best_val_loss": state["best_val"],
+        "epochs_run": state["epoch"], "history": state["history"], **dict(provenance or {}),
+    })
+    return {"out": str(out), "best_val_loss": state["best_val"], "history": state["history"],
+            "resume_file": str(resume_path)}
