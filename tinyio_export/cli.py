@@ -142,7 +142,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         sequences = load_sequences(data)
     except SequenceFormatError as exc:
         raise UsageError(str(exc)) from None
-    predict, source = predictor_for(args.model, threads=args.threads)
+    if args.baseline:
+        if args.model:
+            raise UsageError("give a model or --baseline, not both")
+        from .evaluate import zero_velocity
+
+        predict, source = zero_velocity, "zero-velocity baseline"
+    else:
+        predict, source = predictor_for(args.model, threads=args.threads)
     result = {"model": source, "data": str(data), **evaluate_sequences(predict, sequences, step=args.step)}
     if args.json:
         _dump_json(result)
@@ -219,6 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "trajectory reconstruction) of a .pt checkpoint or an .onnx/.ort file.")
     p.add_argument("model", nargs="?", help="checkpoint or .onnx/.ort (default: the bundled checkpoint)")
     p.add_argument("--data", help="folder of RoNIN-layout sequences (default: the bundled held-out sequences)")
+    p.add_argument("--baseline", choices=["zero-velocity"], help="evaluate a baseline instead of a model")
     p.add_argument("--step", type=int, default=10)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", action="store_true")

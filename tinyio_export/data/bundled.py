@@ -11,7 +11,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from .simulate import simulate_dataset
+from .simulate import SIMULATOR_VERSION, simulate_dataset
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ def bundled_sequences_dir(split: str = "heldout") -> Path:
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; expected one of {sorted(SPLITS)}")
     s = SPLITS[split]
-    target = cache_dir() / f"sim-{split}-seed{s.seed}-n{s.sequences}-m{s.minutes:g}"
+    target = cache_dir() / f"sim-v{SIMULATOR_VERSION}-{split}-seed{s.seed}-n{s.sequences}-m{s.minutes:g}"
     if (target / ".complete").is_file():
         return target
     target.parent.mkdir(parents=True, exist_ok=True)

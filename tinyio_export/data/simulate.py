@@ -59,6 +59,10 @@ __all__ = [
 ]
 
 GRAVITY = 9.81
+# Bumped whenever the simulated signals change (it names the bundled data's cache folder).
+SIMULATOR_VERSION = 2
+SURGE_PHASE = 0.0  # rad, surge relative to the bounce's fundamental
+
 PLACEMENTS = ("hand", "pocket", "bag")
 SEQUENCE_KEYS = ("ts", "gyro_uncalib", "acce", "game_rv", "tango_pos", "tango_ori")
 
@@ -378,7 +382,9 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
                 lambda x: 2.0 * c2 * (c2 - 3.0 * x * x) / (x * x + c2) ** 3)
     bounce_a, surge_a, sway_a = rng.uniform(0.015, 0.025), rng.uniform(0.004, 0.008), rng.uniform(0.015, 0.03)
     bounce = k * (0.6 + 0.4 * s) * bounce_a * (phi.cos() + 0.1 * (2.0 * phi + rng.uniform(0, 6.3)).cos())
-    surge = k * (0.5 + 0.5 * s) * surge_a * (phi + rng.uniform(0, 6.3)).sin()
+    # The forward surge is phase-locked to the vertical bounce (as heel strike locks them in real gait),
+    # with a small per-walker jitter: this is what makes the walking direction observable in a window.
+    surge = k * (0.5 + 0.5 * s) * surge_a * (phi + SURGE_PHASE + rng.normal(0.0, 0.25)).sin()
     sway = k * sway_a * (0.5 * phi + rng.uniform(0, 6.3)).sin()
     torso = [
         bx + cpsi * surge - spsi * sway,
