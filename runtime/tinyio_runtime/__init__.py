@@ -40,3 +40,15 @@ from .ronin import (  # noqa: F401
     write_sequence,
 )
 
+# DeadReckoner: added here by the streaming-runtime module (e.g. `from .reckoner import DeadReckoner`).
+from .model import ModelInfo, ModelMetadataError, load_session, read_model_info, run_windows  # noqa: E402,F401
+from .resample import StreamResampler, resample  # noqa: E402,F401
+from .reckoner import DeadReckoner, ReckonerStats, reckon_offline, to_model_frame  # noqa: E402,F401
+from .io import (  # noqa: E402,F401
+    Recording,
+    RecordingError,
+    read_recording,
+    read_trajectory_csv,
+    write_recording_csv,
+    write_trajectory_csv,
+)

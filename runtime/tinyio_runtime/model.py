@@ -182,12 +182,16 @@ def read_model_info(
 
 
 def run_windows(session: ort.InferenceSession, X, info: Optional[ModelInfo] = None,
-                max_batch: Optional[int] = None) -> np.ndarray:
+                max_batch: Optional[int] = None, min_batch: int = 1) -> np.ndarray:
     """Run the model on windows ``X`` ``(M, 6, window)``; returns velocities ``(M, 2)`` float32.
 
     With a dynamic batch axis all windows go in one call (or in chunks of
-    ``max_batch``).  A fixed-batch model (e.g. the mobile variant, batch 1) is
-    called in chunks of its batch size, the last chunk zero-padded.
+    ``max_batch``); a call with fewer than ``min_batch`` windows is zero-padded
+    to ``min_batch`` (ONNX Runtime's CPU ReduceMean/ReduceSum over the channel
+    axis sums in a different order for batch 1 than for batch >= 2, so
+    ``min_batch=2`` makes every window see the batched kernels).  A fixed-batch
+    model (e.g. the mobile variant, batch 1) is called in chunks of its batch
+    size, the last chunk zero-padded.
     """
     if info is None:
         inp = session.get_inputs()[0]
@@ -200,15 +204,19 @@ def run_windows(session: ort.InferenceSession, X, info: Optional[ModelInfo] = No
     M = X.shape[0]
     if M == 0:
         return np.zeros((0, 2), np.float32)
-    chunk = batch if batch is not None else (int(max_batch) if max_batch else M)
-    if chunk >= M and (batch is None or batch == M):
+    if batch is not None:
+        chunk = pad_to = batch
+    else:
+        chunk = max(int(max_batch) if max_batch else M, int(min_batch), 1)
+        pad_to = max(int(min_batch), 1)
+    if chunk >= M and M >= pad_to and (batch is None or batch == M):
         return np.asarray(session.run([out_name], {in_name: X})[0], np.float32).reshape(M, 2)
     out = np.empty((M, 2), np.float32)
     for i in range(0, M, chunk):
         xb = X[i:i + chunk]
         n = xb.shape[0]
-        if batch is not None and n < batch:
-            pad = np.zeros((batch,) + X.shape[1:], np.float32)
+        if n < pad_to:
+            pad = np.zeros((pad_to,) + X.shape[1:], np.float32)
             pad[:n] = xb
             xb = pad
         out[i:i + n] = np.asarray(session.run([out_name], {in_name: xb})[0], np.float32).reshape(-1, 2)[:n]

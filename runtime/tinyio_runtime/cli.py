@@ -1,0 +1,238 @@
+"""``tinyio-reckon``: dead-reckon a recording with an exported TinyIO model.
+
+    tinyio-reckon MODEL --input FILE --out traj.csv [--plot traj.png]
+                  [--step N] [--threads N] [--json]
+
+Streams the recording through :class:`~tinyio_runtime.reckoner.DeadReckoner`
+and writes CSV ``t,x,y`` (first row: the origin, one step before the first
+estimate).  With ground truth (RoNIN sequence, or CSV ``gt_x,gt_y`` columns)
+the trajectory starts at the ground-truth position and ATE / RTE / PDE are
+printed (estimate interpolated to the ground-truth times it covers).
+
+Exit status: 0 ok, 2 unusable input or model (one-line error on stderr).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import List, Optional
+
+import numpy as np
+
+from . import metrics
+from .io import RecordingError, read_recording, write_trajectory_csv
+from .model import ModelMetadataError
+from .reckoner import DeadReckoner
+
+PROGRESS_MIN_SECONDS = 120.0  # show a progress bar for recordings longer than this (on a TTY)
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool, stream=None, width: int = 30):
+        self.total = max(int(total), 1)
+        self.enabled = enabled
+        self.stream = stream if stream is not None else sys.stderr
+        self.width = width
+        self._last = 0.0
+        self._t0 = time.perf_counter()
+
+    def update(self, done: int, final: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if not final and now - self._last < 0.2:
+            return
+        self._last = now
+        frac = min(done / self.total, 1.0)
+        n = int(round(frac * self.width))
+        bar = "#" * n + "." * (self.width - n)
+        self.stream.write(f"\r[{bar}] {100 * frac:5.1f}%  {done}/{self.total} samples  {now - self._t0:6.1f} s")
+        if final:
+            self.stream.write("\n")
+        self.stream.flush()
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="tinyio-reckon",
+        description="Dead-reckon an IMU recording with an exported TinyIO ONNX model (streaming, ONNX Runtime).")
+    p.add_argument("model", help="exported TinyIO .onnx model")
+    p.add_argument("--input", "-i", required=True,
+                   help="RoNIN sequence folder / data.hdf5, or CSV t,gx,gy,gz,ax,ay,az,qw,qx,qy,qz[,gt_x,gt_y]")
+    p.add_argument("--out", "-o", required=True, help="output trajectory CSV (t,x,y)")
+    p.add_argument("--plot", help="also draw the trajectory (over ground truth) to this image (matplotlib)")
+    p.add_argument("--step", type=int, help="inference step in samples (default: model metadata)")
+    p.add_argument("--threads", type=int, default=1, help="ONNX Runtime intra-op threads (default 1)")
+    p.add_argument("--window", type=int, help="window length, for models without metadata")
+    p.add_argument("--rate", type=float, help="model sample rate in Hz, for models without metadata")
+    p.add_argument("--max-gap", type=float, default=0.5,
+                   help="gap in seconds after which the window buffer restarts (default 0.5)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary on stdout instead of text")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--progress", dest="progress", action="store_true", default=None,
+                   help="always show the progress bar (stderr)")
+    g.add_argument("--no-progress", dest="progress", action="store_false", help="never show the progress bar")
+    return p
+
+
+def _error(msg: str) -> int:
+    print(f"tinyio-reckon: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _frames_per_minute(gt_t: np.ndarray) -> int:
+    """Ground-truth frames in one minute, from the mean rate (RoNIN: 12000 at 200 Hz)."""
+    span = float(gt_t[-1] - gt_t[0])
+    if not span > 0:
+        return 12000
+    return max(int(round(60.0 * (gt_t.shape[0] - 1) / span)), 1)
+
+
+def _metrics(t_est, pos, gt_t, gt_xy, frames_per_minute=None):
+    m = (gt_t >= t_est[0]) & (gt_t <= t_est[-1])
+    if np.count_nonzero(m) < 2:
+        return None
+    est = metrics.interpolate_positions(t_est, pos, gt_t[m])
+    gt = gt_xy[m]
+    fpm = frames_per_minute or _frames_per_minute(gt_t)
+    out = {"ate": metrics.ate(est, gt), "rte": metrics.rte(est, gt, fpm), "frames_per_minute": fpm}
+    try:
+        out["pde"] = metrics.pde(est, gt)
+    except ValueError:
+        out["pde"] = float("nan")
+    out["gt_points"] = int(np.count_nonzero(m))
+    return out
+
+
+def _plot(path, t_est, pos, rec, title):
+    import matplotlib  # noqa: PLC0415 (lazy: optional)
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    fig, ax = plt.subplots(figsize=(6, 6))
+    if rec.has_gt:
+        ax.plot(rec.gt_xy[:, 0], rec.gt_xy[:, 1], "k-", lw=1.2, label="ground truth")
+    ax.plot(pos[:, 0], pos[:, 1], "-", color="tab:red", lw=1.2, label="TinyIO (ONNX Runtime)")
+    ax.plot(pos[:1, 0], pos[:1, 1], "o", color="tab:green", label="start")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title, fontsize=9)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.plot:
+        try:
+            import matplotlib  # noqa: F401, PLC0415
+        except ImportError:
+            return _error("--plot needs matplotlib (pip install matplotlib)")
+    if args.threads is not None and args.threads < 1:
+        return _error("--threads must be >= 1")
+    if args.step is not None and args.step < 1:
+        return _error("--step must be >= 1")
+    if not args.max_gap > 0:
+        return _error("--max-gap must be > 0")
+
+    try:
+        rec = read_recording(args.input)
+    except RecordingError as exc:
+        return _error(str(exc))
+    try:
+        rk = DeadReckoner(args.model, step=args.step, threads=args.threads, window=args.window,
+                          sample_rate_hz=args.rate, rotor=rec.rotor, max_gap_s=args.max_gap)
+    except (FileNotFoundError, ModelMetadataError) as exc:
+        return _error(str(exc))
+    except ValueError as exc:
+        return _error(str(exc).splitlines()[0])
+
+    n = len(rec)
+    show = args.progress if args.progress is not None else (
+        rec.duration > PROGRESS_MIN_SECONDS and sys.stderr.isatty())
+    prog = _Progress(n, bool(show))
+    chunk = max(int(rk.rate), 1) * 5
+    pieces = []
+    t_start = time.perf_counter()
+    for a in range(0, n, chunk):
+        b = min(a + chunk, n)
+        out = rk.push_many(rec.t[a:b], rec.gyro[a:b], rec.accel[a:b], rec.game_rv[a:b])
+        if out.shape[0]:
+            pieces.append(out)
+        prog.update(b)
+    prog.update(n, final=True)
+    elapsed = time.perf_counter() - t_start
+    st = rk.stats
+    if not pieces:
+        msg = (f"{args.input}: no position estimate: {st.samples_accepted} usable samples "
+               f"(need at least one window of {rk.window} samples = {rk.window / rk.rate:g} s at {rk.rate:g} Hz "
+               f"without gaps > {args.max_gap:g} s)")
+        if st.dropped:
+            msg += f"; {st.summary()}"
+        return _error(msg)
+    est = np.concatenate(pieces)
+    t_est = np.concatenate([[est[0, 0] - rk.step_seconds], est[:, 0]])
+    pos = np.vstack([[0.0, 0.0], est[:, 1:3]])
+    origin = np.zeros(2)
+    if rec.has_gt:
+        origin = metrics.interpolate_positions(rec.gt_t, rec.gt_xy, t_est[:1])[0]
+        pos = pos + origin
+    try:
+        write_trajectory_csv(args.out, t_est, pos)
+    except OSError as exc:
+        return _error(f"{args.out}: cannot write ({exc.strerror or exc})")
+    # RTE over one minute of ground-truth frames: RoNIN's 12000 for RoNIN sequences, else from the gt rate
+    fpm = 12000 if rec.kind == "ronin" else None
+    res = _metrics(t_est, pos, rec.gt_t, rec.gt_xy, fpm) if rec.has_gt else None
+
+    if args.plot:
+        title = f"{rec.name}  ({os.path.basename(str(args.model))})"
+        if res:
+            title += f"\nATE {res['ate']:.2f} m  RTE {res['rte']:.2f} m  PDE {res['pde']:.3f}"
+        try:
+            _plot(args.plot, t_est, pos, rec, title)
+        except (OSError, ValueError) as exc:
+            return _error(f"{args.plot}: cannot draw the plot ({exc})")
+
+    duration = rec.duration
+    summary = {
+        "model": str(args.model), "input": str(args.input), "kind": rec.kind, "out": str(args.out),
+        "plot": args.plot, "samples": n, "duration_s": duration, "estimates": int(est.shape[0]),
+        "window": rk.window, "step": rk.step, "sample_rate_hz": rk.rate,
+        "origin": origin.tolist(), "metrics": res, "malformed_rows": rec.malformed_rows,
+        "stats": st.as_dict(), "elapsed_s": elapsed,
+        "realtime_factor": (duration / elapsed) if elapsed > 0 else None,
+    }
+    if args.json:
+        print(json.dumps(summary, allow_nan=True))
+        return 0
+    print(f"{rec.kind} input {args.input}: {n} samples, {duration:.1f} s; "
+          f"model window {rk.window} step {rk.step} @ {rk.rate:g} Hz")
+    print(f"wrote {t_est.shape[0]} positions to {args.out}"
+          + (f" and the plot to {args.plot}" if args.plot else "")
+          + (f"  ({duration / elapsed:.0f}x real time)" if elapsed > 0 else ""))
+    if res:
+        print(f"ATE {res['ate']:.3f} m   RTE {res['rte']:.3f} m   PDE {res['pde']:.4f}"
+              f"   ({res['gt_points']} ground-truth points)")
+    elif rec.has_gt:
+        print("ground truth does not overlap the estimate: no metrics")
+    else:
+        print("no ground truth: no metrics")
+    input_report = st.summary()
+    if rec.malformed_rows:
+        input_report += f"; malformed CSV rows skipped: {rec.malformed_rows}"
+    print(f"input: {input_report}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
