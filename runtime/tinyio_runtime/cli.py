@@ -21,12 +21,11 @@ import sys
 import time
 from typing import List, Optional
 
-import numpy as np
 
-from . import metrics
 from .io import RecordingError, read_recording, write_trajectory_csv
 from .model import ModelMetadataError
 from .reckoner import DeadReckoner
+from .replay import replay
 
 PROGRESS_MIN_SECONDS = 120.0  # show a progress bar for recordings longer than this (on a TTY)
 
@@ -84,30 +83,6 @@ def _error(msg: str) -> int:
     return 2
 
 
-def _frames_per_minute(gt_t: np.ndarray) -> int:
-    """Ground-truth frames in one minute, from the mean rate (RoNIN: 12000 at 200 Hz)."""
-    span = float(gt_t[-1] - gt_t[0])
-    if not span > 0:
-        return 12000
-    return max(int(round(60.0 * (gt_t.shape[0] - 1) / span)), 1)
-
-
-def _metrics(t_est, pos, gt_t, gt_xy, frames_per_minute=None):
-    m = (gt_t >= t_est[0]) & (gt_t <= t_est[-1])
-    if np.count_nonzero(m) < 2:
-        return None
-    est = metrics.interpolate_positions(t_est, pos, gt_t[m])
-    gt = gt_xy[m]
-    fpm = frames_per_minute or _frames_per_minute(gt_t)
-    out = {"ate": metrics.ate(est, gt), "rte": metrics.rte(est, gt, fpm), "frames_per_minute": fpm}
-    try:
-        out["pde"] = metrics.pde(est, gt)
-    except ValueError:
-        out["pde"] = float("nan")
-    out["gt_points"] = int(np.count_nonzero(m))
-    return out
-
-
 def _plot(path, t_est, pos, rec, title):
     import matplotlib  # noqa: PLC0415 (lazy: optional)
 
@@ -160,39 +135,22 @@ def main(argv: Optional[List[str]] = None) -> int:
     show = args.progress if args.progress is not None else (
         rec.duration > PROGRESS_MIN_SECONDS and sys.stderr.isatty())
     prog = _Progress(n, bool(show))
-    chunk = max(int(rk.rate), 1) * 5
-    pieces = []
-    t_start = time.perf_counter()
-    for a in range(0, n, chunk):
-        b = min(a + chunk, n)
-        out = rk.push_many(rec.t[a:b], rec.gyro[a:b], rec.accel[a:b], rec.game_rv[a:b])
-        if out.shape[0]:
-            pieces.append(out)
-        prog.update(b)
+    result = replay(rk, rec, progress=prog.update)
     prog.update(n, final=True)
-    elapsed = time.perf_counter() - t_start
     st = rk.stats
-    if not pieces:
+    if result is None:
         msg = (f"{args.input}: no position estimate: {st.samples_accepted} usable samples "
                f"(need at least one window of {rk.window} samples = {rk.window / rk.rate:g} s at {rk.rate:g} Hz "
                f"without gaps > {args.max_gap:g} s)")
         if st.dropped:
             msg += f"; {st.summary()}"
         return _error(msg)
-    est = np.concatenate(pieces)
-    t_est = np.concatenate([[est[0, 0] - rk.step_seconds], est[:, 0]])
-    pos = np.vstack([[0.0, 0.0], est[:, 1:3]])
-    origin = np.zeros(2)
-    if rec.has_gt:
-        origin = metrics.interpolate_positions(rec.gt_t, rec.gt_xy, t_est[:1])[0]
-        pos = pos + origin
+    t_est, pos, origin, res, elapsed = result.t_est, result.pos, result.origin, result.metrics, result.elapsed_s
+    est = t_est[1:]
     try:
         write_trajectory_csv(args.out, t_est, pos)
     except OSError as exc:
         return _error(f"{args.out}: cannot write ({exc.strerror or exc})")
-    # RTE over one minute of ground-truth frames: RoNIN's 12000 for RoNIN sequences, else from the gt rate
-    fpm = 12000 if rec.kind == "ronin" else None
-    res = _metrics(t_est, pos, rec.gt_t, rec.gt_xy, fpm) if rec.has_gt else None
 
     if args.plot:
         title = f"{rec.name}  ({os.path.basename(str(args.model))})"
