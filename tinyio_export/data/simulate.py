@@ -60,7 +60,7 @@ __all__ = [
 
 GRAVITY = 9.81
 # Bumped whenever the simulated signals change (it names the bundled data's cache folder).
-SIMULATOR_VERSION = 2
+SIMULATOR_VERSION = 3
 SURGE_PHASE = 0.0  # rad, surge relative to the bounce's fundamental
 
 PLACEMENTS = ("hand", "pocket", "bag")
@@ -257,6 +257,15 @@ def _heading_schedule(rng, duration):
 # --------------------------------------------------------------------------- placements
 
 
+def _locked_phase(rng) -> float:
+    """Phase of a gait-driven phone motion relative to the gait: fixed, with a small per-walker jitter.
+
+    Real phones move in step with the body (a swinging bag, a bobbing hand); a random phase per walker
+    would scramble the cue that tells forward from backward.
+    """
+    return float(rng.normal(0.0, 0.25))
+
+
 def _placement_model(placement, rng, tau, s, k, phi):
     """Lever arm (heading frame, relative to the torso), dynamic rotations (heading frame) and base quaternion."""
     n = tau.shape[0]
@@ -264,15 +273,15 @@ def _placement_model(placement, rng, tau, s, k, phi):
     gait = k * (0.6 + 0.4 * s)
     if placement == "hand":
         off = [
-            rng.uniform(0.25, 0.4) + _sines(tau, rng, 0.03, (15, 60)) + k * 0.01 * (phi + rng.uniform(0, 6.3)).sin(),
+            rng.uniform(0.25, 0.4) + _sines(tau, rng, 0.03, (15, 60)) + k * 0.01 * (phi + _locked_phase(rng)).sin(),
             -side * rng.uniform(0.05, 0.2) + _sines(tau, rng, 0.03, (15, 60))
-            + k * 0.006 * (0.5 * phi + rng.uniform(0, 6.3)).sin(),
-            rng.uniform(-0.15, 0.05) + _sines(tau, rng, 0.03, (15, 60)) + k * 0.012 * (phi + rng.uniform(0, 6.3)).cos(),
+            + k * 0.006 * (0.5 * phi + _locked_phase(rng)).sin(),
+            rng.uniform(-0.15, 0.05) + _sines(tau, rng, 0.03, (15, 60)) + k * 0.012 * (phi + _locked_phase(rng)).cos(),
         ]
         dyn = [
             (_Z, _sines(tau, rng, 0.15, (20, 90))),
-            (_Y, _sines(tau, rng, 0.10, (20, 90)) + gait * 0.03 * (phi + rng.uniform(0, 6.3)).sin()),
-            (_X, _sines(tau, rng, 0.08, (20, 90)) + gait * 0.03 * (0.5 * phi + rng.uniform(0, 6.3)).sin()),
+            (_Y, _sines(tau, rng, 0.10, (20, 90)) + gait * 0.03 * (phi + _locked_phase(rng)).sin()),
+            (_X, _sines(tau, rng, 0.08, (20, 90)) + gait * 0.03 * (0.5 * phi + _locked_phase(rng)).sin()),
         ]
         # portrait, screen up, top forward; tilted towards the user; sometimes landscape
         base = frames.quat_mul(_qaxis(_Z, -np.pi / 2), _qaxis(_X, rng.uniform(0.4, 1.1)))
@@ -282,7 +291,7 @@ def _placement_model(placement, rng, tau, s, k, phi):
     elif placement == "pocket":
         hip = np.array([rng.uniform(-0.05, 0.08), -side * rng.uniform(0.1, 0.18), -rng.uniform(0.3, 0.45)])
         arm = rng.uniform(0.12, 0.25)
-        theta = gait * rng.uniform(0.3, 0.45) * (0.5 * phi + rng.uniform(0, 6.3)).sin()  # thigh swing
+        theta = gait * rng.uniform(0.3, 0.45) * (0.5 * phi + _locked_phase(rng)).sin()  # thigh swing
         off = [
             hip[0] - arm * theta.sin() + _sines(tau, rng, 0.01, (10, 40)),
             hip[1] + _sines(tau, rng, 0.01, (10, 40)),
@@ -290,7 +299,7 @@ def _placement_model(placement, rng, tau, s, k, phi):
         ]
         dyn = [
             (_Y, theta),
-            (_Z, _sines(tau, rng, 0.05, (20, 90)) + gait * 0.05 * (0.5 * phi + rng.uniform(0, 6.3)).sin()),
+            (_Z, _sines(tau, rng, 0.05, (20, 90)) + gait * 0.05 * (0.5 * phi + _locked_phase(rng)).sin()),
             (_X, _sines(tau, rng, 0.05, (20, 90))),
         ]
         # upright phone (y down), screen forward; optionally upside down / screen backwards
@@ -303,8 +312,8 @@ def _placement_model(placement, rng, tau, s, k, phi):
     elif placement == "bag":
         arm = rng.uniform(0.2, 0.4)
         pivot = np.array([rng.uniform(-0.1, 0.1), -side * rng.uniform(0.15, 0.25), -rng.uniform(0.3, 0.5) + arm])
-        lat = k * rng.uniform(0.05, 0.12) * (0.5 * phi + rng.uniform(0, 6.3)).sin() + _sines(tau, rng, 0.03, (8, 30))
-        fwd = gait * rng.uniform(0.05, 0.12) * (phi + rng.uniform(0, 6.3)).sin() + _sines(tau, rng, 0.03, (8, 30))
+        lat = k * rng.uniform(0.05, 0.12) * (0.5 * phi + _locked_phase(rng)).sin() + _sines(tau, rng, 0.03, (8, 30))
+        fwd = gait * rng.uniform(0.05, 0.12) * (phi + _locked_phase(rng)).sin() + _sines(tau, rng, 0.03, (8, 30))
         sa, ca, sb, cb = lat.sin(), lat.cos(), fwd.sin(), fwd.cos()
         off = [pivot[0] - arm * sb, pivot[1] + arm * (sa * cb), pivot[2] - arm * (ca * cb)]
         dyn = [(_X, lat), (_Y, fwd), (_Z, _sines(tau, rng, 0.3, (20, 90)))]
