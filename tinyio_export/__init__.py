@@ -8,8 +8,10 @@ from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_check
 from .nets import RResNet, RResNetConfig, TinyIO, TinyIOConfig, build_model
 from .profile import Profile, profile_model as profile
 from .reparam import reparameterize
+from .verify import VerifyReport, verify
 
 __all__ = [
     "__version__", "Checkpoint", "CheckpointError", "load_checkpoint", "save_checkpoint", "TinyIO", "TinyIOConfig",
     "RResNet", "RResNetConfig", "build_model", "reparameterize", "profile", "Profile",
+    "verify", "VerifyReport",
 ]

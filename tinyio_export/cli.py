@@ -13,6 +13,9 @@ from typing import Any, Callable, Sequence
 from ._version import __version__
 from .budget import BudgetError
 from .checkpoint import CheckpointError
+from .export import ExportInputError
+from .export.command import register as register_export
+from .verify import VerifyInputError, register as register_verify
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_UNUSABLE = 0, 1, 2
 
@@ -22,7 +25,8 @@ class UsageError(Exception):
 
 
 # Errors that mean "this input cannot be used": one line, exit 2, never a traceback.
-_UNUSABLE: tuple[type[BaseException], ...] = (CheckpointError, BudgetError, UsageError, FileNotFoundError, FileExistsError)
+_UNUSABLE: tuple[type[BaseException], ...] = (
+    CheckpointError, BudgetError, ExportInputError, VerifyInputError, UsageError, FileNotFoundError, FileExistsError)
 
 
 def _dump_json(obj: Any) -> None:
@@ -33,6 +37,18 @@ def _dump_json(obj: Any) -> None:
 def _cmd_profile(args: argparse.Namespace) -> int:
     from .profiling_report import format_profile_report, profile_report
 
+    if args.checkpoint and Path(args.checkpoint).suffix.lower() in (".onnx", ".ort"):
+        from .onnx_profile import OnnxProfileError, format_onnx_profile_report, onnx_profile_report
+
+        try:
+            report = onnx_profile_report(args.checkpoint, budget_path=args.budget)
+        except OnnxProfileError as exc:
+            raise UsageError(str(exc)) from None
+        if args.json:
+            _dump_json(report)
+        else:
+            print(format_onnx_profile_report(report))
+        return EXIT_OK if report["within_budget"] else EXIT_CHECK_FAILED
     report = profile_report(args.checkpoint, arch=args.arch, budget_path=args.budget)
     if args.json:
         _dump_json(report)
@@ -163,6 +179,28 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# ------------------------------------------------------------------------------------------ deploy
+def _cmd_deploy(args: argparse.Namespace) -> int:
+    from .pipeline import deploy
+    from .report import format_terminal
+
+    formats = [f for part in args.formats for f in part.split(",") if f] if args.formats else None
+    result = deploy(args.checkpoint, args.out, data=args.data, calib=args.calib, formats=formats, force=args.force,
+                    replay_seconds=args.replay_seconds)
+    if args.json:
+        _dump_json({k: v for k, v in result.items()})
+    else:
+        print()
+        print(format_terminal(result))
+        print()
+        for line in result["failures"]:
+            print(f"FAILED  {line}")
+        verdict = "PASSED" if result["passed"] else "FAILED"
+        print(f"{verdict} in {result['total_seconds']:.0f} s. Report: {result['files']['html']} "
+              f"(and report.md); artifacts and manifest.json in {args.out}/")
+    return EXIT_OK if result["passed"] else EXIT_CHECK_FAILED
+
+
 # --------------------------------------------------------------------------------------- the parser
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -232,13 +270,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
 
+    p = sub.add_parser("deploy", help="the whole job: checkpoint -> verified phone artifacts + report",
+                       description="Load, fuse and fold, export every format (int8 calibrated), verify every "
+                                   "artifact, profile against the budget, replay held-out sequences through "
+                                   "tinyio_runtime, and write report.html / report.md. Exit codes as verify.")
+    p.add_argument("checkpoint", nargs="?", help="checkpoint; default: the bundled demo checkpoint")
+    p.add_argument("--out", default="artifacts", help="output folder (default: artifacts)")
+    p.add_argument("--data", help="held-out RoNIN-layout sequences (default: the bundled synthetic held-out split)")
+    p.add_argument("--calib", help="int8 calibration sequences (default: the bundled calibration split)")
+    p.add_argument("--formats", nargs="+", help="formats to export (default: all installed)")
+    p.add_argument("--replay-seconds", type=float, default=60.0, help="seconds of each held-out sequence to stream")
+    p.add_argument("--force", action="store_true", help="replace an existing --out")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_deploy)
+
     for register in _EXTRA_COMMANDS:
         register(sub)
     return parser
 
 
-# Commands registered by other modules' `register_cli(subparsers)` (kept in one list, in help order).
-_EXTRA_COMMANDS: list[Callable[[Any], None]] = []
+# Commands that live beside their module (`register(subparsers)`), in help order.
+_EXTRA_COMMANDS: list[Callable[[Any], None]] = [register_export, register_verify]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,284 @@
+"""`export`: every format from one small random-weight checkpoint, exported once per test session.
+
+With random weights the ATE criterion is meaningless: int8 runs with a fake `ate_fn` here (the real
+criterion is tested as a mechanism in test_quantize.py).
+"""
+import atexit
+import dataclasses
+import functools
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from tinyio_export import TinyIO, TinyIOConfig, load_checkpoint, save_checkpoint
+from tinyio_export.cli import main
+from tinyio_export.export import ExportInputError, exit_code, export_artifacts, load_runner
+from tinyio_export.export import runners as runners_mod
+from tinyio_export.export.manifest import ARTIFACTS, load_reference, read_manifest
+from tinyio_export.export.onnx import METADATA_KEYS
+from tinyio_export.export.torchscript import read_extra_metadata
+from tinyio_export.nets import config_to_dict
+
+from conftest import randomize_batchnorm
+
+SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
+                     head_transition=8, head_fc=16, dpaa_reduction=4)
+ONNX_FILES = ("onnx", "mobile", "int8", "fp16")
+
+
+def fake_ate(path):
+    return 1.0
+
+
+@functools.lru_cache(maxsize=None)
+def small_export():
+    """(root, checkpoint path, data dir, out dir, manifest) of one full export; shared by the export test modules."""
+    from tinyio_export.data.simulate import simulate_dataset
+
+    root = Path(tempfile.mkdtemp(prefix="tinyio-export-test-"))
+    atexit.register(shutil.rmtree, root, True)
+    ckpt = save_checkpoint(root / "small.pt", randomize_batchnorm(TinyIO(SMALL), seed=3).eval())
+    data = root / "data"
+    simulate_dataset(data, sequences=2, minutes=1, seed=0)
+    out = root / "out"
+    manifest = export_artifacts(ckpt, out, calib_dir=data, ate_fn=fake_ate, progress=False, latency_runs=30)
+    return root, ckpt, data, out, manifest
+
+
+@pytest.fixture(scope="module")
+def exported():
+    return small_export()
+
+
+def _entry(manifest, name):
+    return next(a for a in manifest["artifacts"] if a["name"] == name)
+
+
+def test_every_format_is_written_and_listed(exported):
+    root, ckpt, data, out, manifest = exported
+    names = [a["name"] for a in manifest["artifacts"]]
+    assert names == ["onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16"], manifest["failed"]
+    assert manifest["failed"] == [] and exit_code(manifest) == 0
+    try:
+        import executorch  # noqa: F401
+    except ImportError:
+        assert manifest["skipped"] == [{"name": "executorch", "reason": manifest["skipped"][0]["reason"],
+                                        "requested_explicitly": False}]
+        assert "executorch is not installed" in manifest["skipped"][0]["reason"]
+    assert read_manifest(out) == json.loads(json.dumps(manifest))
+    assert manifest["schema"] == 1 and manifest["source_checkpoint"]["sha256"] == load_checkpoint(ckpt).sha256
+    assert manifest["source_checkpoint"]["form"] == "train" and manifest["source_checkpoint"]["config"] == config_to_dict(SMALL)
+    assert manifest["reference_inputs"]["count"] == 64 and manifest["reference_inputs"]["data_windows"] == 32
+    from tinyio_export.checkpoint import file_sha256
+
+    for a in manifest["artifacts"]:
+        path = out / a["path"]
+        assert path.is_file() and a["sha256"] == file_sha256(path) and a["size_bytes"] == path.stat().st_size
+        for key in ("format", "runtime", "runtime_version", "precision", "batch", "tolerance", "export_check"):
+            assert key in a, (a["name"], key)
+        assert {k: a[k] for k in ("path", "format", "runtime", "precision", "batch")} == ARTIFACTS[a["name"]]
+        assert a["export_check"]["passed"] is True
+        if a["format"] in ("onnx", "ort"):
+            assert a["opset"] == 18
+    assert (out / "tinyio.required_operators.config").is_file() and (out / "reference_inputs.npz").is_file()
+    leftovers = [p.name for p in out.iterdir() if p.name.startswith(".") or p.suffix == ".tmp"]
+    assert leftovers == [] and not list(root.glob(".out.*"))
+
+
+def test_numeric_checks_and_tolerances(exported):
+    *_, manifest = exported
+    for a in manifest["artifacts"]:
+        check = a["export_check"]
+        if a["precision"] == "fp32":
+            assert a["tolerance"] == {"max_abs": 1e-4} and check["max_abs_diff"] <= 1e-4
+        elif a["precision"] == "fp16":
+            assert a["tolerance"] == {"max_abs": 1e-2} and check["max_abs_diff"] <= 1e-2
+    int8 = _entry(manifest, "int8")
+    measured = max(int8["export_check"]["max_abs_diff"], int8["export_check"]["data_max_abs_diff"])
+    assert int8["tolerance"]["max_abs"] == pytest.approx(1.5 * measured, rel=1e-2)
+    assert int8["tolerance"]["ate_change_pct"] == 5.0
+    q = int8["quantization"]
+    assert q["format"] == "QDQ" and q["per_channel"] and q["weight_type"] == "QInt8"
+    assert set(q["latency_ms"]) == {"fp32", "QUInt8", "QInt8"}
+    assert q["activation_type"] == min(("QUInt8", "QInt8"), key=lambda t: q["latency_ms"][t])
+    assert [m["method"] for m in q["methods"]] == ["MinMax", "Entropy", "Percentile"]
+    assert q["criterion"] == {"ate_change_pct_max": 5.0, "met": True} and q["excluded_nodes"] == []
+    assert 0 < len(q["per_layer_errors"]) <= 10
+
+
+def test_onnx_contract_and_metadata(exported):
+    _, ckpt, _, out, manifest = exported
+    sha = load_checkpoint(ckpt).sha256
+    for name in ONNX_FILES:
+        model = onnx.load(str(out / ARTIFACTS[name]["path"]))
+        onnx.checker.check_model(model, full_check=True)
+        assert [(o.domain, o.version) for o in model.opset_import if o.domain in ("", "ai.onnx")] == [("", 18)]
+        inp, outp = model.graph.input[0], model.graph.output[0]
+        dims = [d.dim_value or d.dim_param for d in inp.type.tensor_type.shape.dim]
+        assert inp.name == "imu" and outp.name == "velocity" and inp.type.tensor_type.elem_type == onnx.TensorProto.FLOAT
+        assert dims == ([1, 6, 200] if name == "mobile" else ["batch", 6, 200])
+        meta = {p.key: p.value for p in model.metadata_props}
+        assert set(METADATA_KEYS) <= set(meta), name
+        assert meta["tinyio.window"] == "200" and meta["tinyio.step"] == "10" and meta["tinyio.sample_rate_hz"] == "200"
+        assert meta["tinyio.channels"] == "gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z"
+        assert meta["tinyio.frame"] == "gravity_aligned_game_rv" and meta["tinyio.arch"] == "tinyio"
+        assert meta["tinyio.precision"] == ARTIFACTS[name]["precision"] and meta["tinyio.source_sha256"] == sha
+        assert json.loads(meta["tinyio.config"]) == config_to_dict(SMALL)
+        assert set(json.loads(meta["tinyio.units"])) == {"gyro", "accel", "velocity"}
+    ort_meta = ort.InferenceSession(str(out / "tinyio.ort"), providers=["CPUExecutionProvider"]).get_modelmeta()
+    assert set(METADATA_KEYS) <= set(ort_meta.custom_metadata_map)
+    assert read_extra_metadata(out / "tinyio.pt")["tinyio.source_sha256"] == sha
+
+
+def test_the_runtime_reads_the_files(exported):
+    from tinyio_runtime.model import load_session, read_model_info
+
+    out = exported[3]
+    for name, batch in (("onnx", None), ("mobile", 1), ("int8", None), ("fp16", None)):
+        info = read_model_info(load_session(out / ARTIFACTS[name]["path"]))
+        assert (info.window, info.step, info.sample_rate_hz, info.batch) == (200, 10, 200.0, batch)
+
+
+def test_runners_reproduce_the_reference_outputs(exported):
+    *_, out, manifest = exported
+    x, y = load_reference(out)
+    for a in manifest["artifacts"]:
+        got = load_runner(a, out)(x)
+        assert got.shape == (64, 2) and got.dtype == np.float32
+        assert np.abs(got - y).max() <= a["tolerance"]["max_abs"], a["name"]
+    mobile = load_runner(_entry(manifest, "mobile"), out)  # fixed batch 1: chunked
+    assert np.allclose(mobile(x[:3]), y[:3], atol=1e-4)
+    assert load_runner(_entry(manifest, "onnx"), out)(x[:0]).shape == (0, 2)
+
+
+def test_mobile_graph_is_2d_and_the_verdicts_are_recorded(exported):
+    *_, out, manifest = exported
+    model = onnx.load(str(out / "tinyio.mobile.onnx"))
+    inits = {i.name: i for i in model.graph.initializer}
+    ops = {n.op_type for n in model.graph.node}
+    assert "ReduceMax" not in ops and "Unsqueeze" not in ops
+    for node in model.graph.node:
+        if node.op_type == "Conv":
+            assert len(inits[node.input[1]].dims) == 4
+        if node.op_type in ("MaxPool", "AveragePool"):
+            assert len([a for a in node.attribute if a.name == "kernel_shape"][0].ints) == 2
+    usability = _entry(manifest, "mobile")["mobile_usability"]
+    for ep in ("nnapi", "coreml_mlprogram"):
+        assert usability[ep]["verdict"] == "YES" and usability[ep]["all_nodes_supported"], usability[ep]
+        assert usability[ep]["partitions"] == 1 and usability[ep]["unsupported_ops"] == []
+    assert any("nnapi" in line for line in usability["log"])
+
+
+def test_ort_file_and_its_operator_config(exported):
+    *_, out, manifest = exported
+    entry = _entry(manifest, "ort")
+    assert entry["required_operators_config"] == "tinyio.required_operators.config"
+    text = (out / "tinyio.required_operators.config").read_text()
+    assert "ai.onnx;" in text and "Conv" in text and "/tmp" not in text and str(out) not in text
+
+
+def test_existing_folder_is_refused_then_replaced_with_force(exported, tmp_path):
+    ckpt = exported[1]
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    with pytest.raises(FileExistsError, match="not empty"):
+        export_artifacts(ckpt, out, formats=["torchscript"], progress=False)
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]
+    manifest = export_artifacts(ckpt, out, formats=["torchscript"], progress=False, force=True)
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "reference_inputs.npz", "tinyio.pt"]
+    assert [a["name"] for a in manifest["artifacts"]] == ["torchscript"]
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]  # no staging or old folder left
+
+
+def test_an_interrupted_export_leaves_nothing_that_looks_finished(exported, tmp_path, monkeypatch):
+    from tinyio_export.export import torchscript
+
+    def boom(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torchscript, "export_lite", boom)
+    with pytest.raises(KeyboardInterrupt):
+        export_artifacts(exported[1], tmp_path / "out", formats=["torchscript", "lite"], progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_failed_check_is_listed_and_the_others_stay(exported, tmp_path, monkeypatch):
+    good = runners_mod._RUNTIMES["torch.lite"]
+
+    def broken(path, batch):
+        run = good(path, batch)
+        return lambda x: run(x) + 1e-3
+
+    monkeypatch.setitem(runners_mod._RUNTIMES, "torch.lite", broken)
+    manifest = export_artifacts(exported[1], tmp_path / "out", formats="torchscript,lite", progress=False)
+    assert [a["name"] for a in manifest["artifacts"]] == ["torchscript"]
+    assert manifest["failed"][0]["name"] == "lite" and manifest["failed"][0]["kind"] == "check"
+    assert "exceeds the fp32 tolerance" in manifest["failed"][0]["error"]
+    assert not (tmp_path / "out" / "tinyio.ptl").exists() and exit_code(manifest) == 1
+
+
+def test_executorch_requested_without_the_package_is_skipped_with_exit_2(exported, tmp_path):
+    try:
+        import executorch  # noqa: F401
+        pytest.skip("executorch is installed")
+    except ImportError:
+        pass
+    manifest = export_artifacts(exported[1], tmp_path / "out", formats=["executorch"], progress=False)
+    assert manifest["artifacts"] == [] and manifest["skipped"][0]["requested_explicitly"] is True
+    assert exit_code(manifest) == 2
+
+
+def test_bad_inputs(exported, tmp_path):
+    ckpt = exported[1]
+    with pytest.raises(ExportInputError, match="unknown format"):
+        export_artifacts(ckpt, tmp_path / "a", formats=["onnx", "tflite"], progress=False)
+    with pytest.raises(ExportInputError, match="calibration data"):
+        export_artifacts(ckpt, tmp_path / "b", formats=["int8"], calib_dir=tmp_path / "missing", progress=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_cli(exported, tmp_path, capsys):
+    ckpt = exported[1]
+    assert main(["export", str(ckpt), "--out", str(tmp_path / "o"), "--formats", "torchscript", "--quiet", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["artifacts"][0]["name"] == "torchscript"
+    assert main(["export", str(ckpt), "--out", str(tmp_path / "o"), "--formats", "torchscript", "--quiet"]) == 2
+    assert "not empty" in capsys.readouterr().err
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    assert main(["export", str(tmp_path / "bad.pt"), "--out", str(tmp_path / "p"), "--quiet"]) == 2
+    assert main(["export", str(ckpt), "--out", str(tmp_path / "q"), "--formats", "int8", "--calib",
+                 str(tmp_path / "nothing"), "--quiet"]) == 2
+    assert main(["export", str(ckpt), "--out", str(tmp_path / "r"), "--formats", "lite", "--quiet"]) == 0
+    assert "lite" in capsys.readouterr().out
+
+
+def test_summary_text(exported):
+    from tinyio_export.export.command import _summary
+
+    text = _summary(exported[4])
+    assert "tinyio.mobile.onnx" in text and "nnapi YES" in text and "int8:" in text
+
+
+@pytest.mark.parametrize("arch", ["tinyio-no-dpaa", "r-resnet"])
+def test_the_2d_rewrite_keeps_the_numbers_of_other_layouts(arch):
+    from tinyio_export import RResNet, RResNetConfig, reparameterize
+    from tinyio_export.export.mobile import to_mobile
+
+    if arch == "r-resnet":
+        model = RResNet(RResNetConfig(base_width=8, group_sizes=(1, 1), head_transition=4, head_fc=8))
+    else:
+        model = TinyIO(dataclasses.replace(SMALL, use_dpaa=False, identity_bn=True))
+    deploy = reparameterize(randomize_batchnorm(model).eval())
+    x = torch.randn(3, 6, 200, generator=torch.Generator().manual_seed(0))
+    mobile = to_mobile(deploy)
+    assert not any(isinstance(m, (torch.nn.Conv1d, torch.nn.MaxPool1d)) for m in mobile.modules())
+    with torch.no_grad():
+        assert torch.allclose(mobile(x), deploy(x), atol=1e-5)

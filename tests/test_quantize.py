@@ -1,0 +1,123 @@
+"""int8 search (activation type, calibration method, per-layer error, greedy exclusion) and fp16, on the
+small export of test_export (random weights: the ATE criterion is tested as a mechanism with fake ate_fns)."""
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+
+from tinyio_export.export.manifest import load_reference
+from tinyio_export.export.onnx import build_metadata, read_metadata
+from tinyio_export.export.runners import onnxruntime_runner
+from tinyio_export.quantize import (WindowReader, calibration_windows, convert_fp16, default_ate_fn, per_layer_errors,
+                                    pre_process, quantize_int8, quantize_qdq)
+
+from test_export import SMALL, small_export
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    from tinyio_runtime.ronin import load_sequences
+
+    root, ckpt, data, out, manifest = small_export()
+    seqs = load_sequences(data)
+    windows = calibration_windows(seqs, 200, 10, max_windows=64)
+    return {"onnx": out / "tinyio.onnx", "out": out, "seqs": seqs, "windows": windows,
+            "work": tmp_path_factory.mktemp("q"), "meta": build_metadata(SMALL, manifest["source_checkpoint"]["sha256"], "int8")}
+
+
+def _quantized_convs(path) -> int:
+    model = onnx.load(str(path))
+    dq = {o for n in model.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    return sum(1 for n in model.graph.node if n.op_type == "Conv" and n.input[0] in dq)
+
+
+def test_calibration_windows_and_reader(setup):
+    w = setup["windows"]
+    assert w.shape == (64, 6, 200) and w.dtype == np.float32
+    assert np.isfinite(w).all() and abs(float(w[:, 5].mean()) - 9.8) < 1.0  # gravity on accel z
+    reader = WindowReader(w, batch_size=10)
+    sizes = []
+    while (batch := reader.get_next()) is not None:
+        sizes.append(batch["imu"].shape[0])
+    assert sizes == [10] * 6 + [4]
+    reader.rewind()
+    assert reader.get_next()["imu"].shape == (10, 6, 200)
+
+
+def test_greedy_exclusion_meets_the_criterion(setup):
+    calls = []
+
+    def ate_fn(path):  # float: 1.0; each quantized conv costs 1 %: the criterion (<= +5 %) needs exclusions
+        calls.append(Path(path).name)
+        return 1.0 + 0.01 * _quantized_convs(path)
+
+    start = _quantized_convs(quantize_qdq(pre_process(setup["onnx"], setup["work"] / "pre0.onnx"), setup["work"] / "plain.onnx",
+                                          setup["windows"], activation_type="QUInt8", method="MinMax"))
+    assert start > 5
+    out = setup["work"] / "int8.onnx"
+    report = quantize_int8(setup["onnx"], out, setup["windows"], ate_fn=ate_fn, workdir=setup["work"] / "a",
+                           metadata=setup["meta"], latency_runs=15, max_excluded=None)
+    assert report["criterion"] == {"ate_change_pct_max": 5.0, "met": True}
+    assert report["int8_ate"] <= 1.05 and _quantized_convs(out) <= 5
+    assert report["excluded_nodes"] and report["exclusion_steps"][-1]["excluded"] == len(report["excluded_nodes"])
+    assert [s["excluded"] for s in report["exclusion_steps"]] == sorted(s["excluded"] for s in report["exclusion_steps"])
+    pre_nodes = {n.name for n in onnx.load(str(setup["work"] / "a" / "pre.onnx")).graph.node}
+    assert set(report["excluded_nodes"]) <= pre_nodes
+    assert report["excluded_nodes"] == [r["node"] for r in report["per_layer_errors"]][:len(report["excluded_nodes"])] \
+        or len(report["excluded_nodes"]) > 10
+    scores = [r["score_db"] for r in report["per_layer_errors"]]
+    assert 0 < len(scores) <= 10 and scores == sorted(scores)
+    assert [m["method"] for m in report["methods"]] == ["MinMax", "Entropy", "Percentile"]
+    assert report["activation_type"] == min(("QUInt8", "QInt8"), key=lambda t: report["latency_ms"][t])
+    assert read_metadata(onnx.load(str(out)))["tinyio.precision"] == "int8"
+    x, y = load_reference(setup["out"])
+    assert np.abs(onnxruntime_runner(out)(x) - y).max() < 0.05
+
+
+def test_unreachable_criterion_writes_nothing(setup):
+    out = setup["work"] / "never.onnx"
+    report = quantize_int8(setup["onnx"], out, setup["windows"], ate_fn=lambda p: 1.0 if Path(p) == setup["onnx"] else 2.0,
+                           workdir=setup["work"] / "b", metadata=setup["meta"], latency_runs=6, max_excluded=3,
+                           activation_types=("QUInt8",), methods=("MinMax",))
+    assert report["criterion"]["met"] is False and not out.exists()
+    assert [s["excluded"] for s in report["exclusion_steps"]] == [1, 2, 3]
+    assert report["ate_change_pct"] == pytest.approx(100.0)
+
+
+def test_per_layer_errors(setup):
+    pre = pre_process(setup["onnx"], setup["work"] / "pre1.onnx")
+    qdq = quantize_qdq(pre, setup["work"] / "q1.onnx", setup["windows"], activation_type="QUInt8", method="MinMax")
+    rows = per_layer_errors(pre, qdq, setup["windows"][:8], setup["work"])
+    assert rows and {"node", "op", "score_db", "activation_sqnr_db", "weight_sqnr_db", "output_xmodel_sqnr_db"} <= set(rows[0])
+    assert any(r["op"] == "Conv" and r["weight_sqnr_db"] for r in rows)
+    assert all(r["score_db"] == min([*r["activation_sqnr_db"].values(), *r["weight_sqnr_db"].values()]) for r in rows)
+
+
+def test_default_ate_fn_matches_a_direct_computation(setup):
+    from tinyio_runtime.metrics import ate, ronin_trajectory
+    from tinyio_runtime.ronin import make_windows
+
+    fn = default_ate_fn(setup["seqs"])
+    value = fn(setup["onnx"])
+    run = onnxruntime_runner(setup["onnx"])
+    direct = []
+    for seq in setup["seqs"]:
+        x, _, starts = make_windows(seq, 200, 10)
+        direct.append(ate(ronin_trajectory(seq.ts, starts, run(x), seq.gt_pos[0, :2]), seq.gt_pos[:, :2]))
+    assert value == pytest.approx(float(np.mean(direct))) and value > 0
+    assert "2 held-out sequences" in fn.description
+
+
+def test_fp16(setup):
+    out = setup["work"] / "fp16.onnx"
+    report = convert_fp16(setup["onnx"], out, build_metadata(SMALL, "0" * 64, "fp16"))
+    model = onnx.load(str(out))
+    onnx.checker.check_model(model, full_check=True)
+    assert model.graph.input[0].type.tensor_type.elem_type == onnx.TensorProto.FLOAT
+    assert model.graph.output[0].type.tensor_type.elem_type == onnx.TensorProto.FLOAT
+    assert any(i.data_type == onnx.TensorProto.FLOAT16 for i in model.graph.initializer)
+    assert not any(i.data_type == onnx.TensorProto.FLOAT and len(i.dims) > 1 for i in model.graph.initializer)
+    assert report["opset"] == 18
+    x, y = load_reference(setup["out"])
+    assert np.abs(onnxruntime_runner(out)(x) - y).max() <= 1e-2

@@ -1,0 +1,83 @@
+"""The `tinyio-export export` subcommand (registered into the CLI by `register`). Imports nothing heavy."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from .manifest import FORMATS
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "export", help="export a checkpoint to ONNX, ORT, TorchScript, lite, mobile-EP, int8, fp16, ExecuTorch",
+        description="Export the deploy (fused, BatchNorm-free) form of a checkpoint to every phone format into "
+                    "--out, check each file against the training-form model, and write manifest.json. "
+                    "Exit 0 all written, 1 a check failed, 2 unusable input or a missing tool for a requested format.",
+    )
+    p.add_argument("checkpoint", nargs="?", help="checkpoint (.pt/.pth); default: the bundled demo checkpoint")
+    p.add_argument("--out", required=True, help="output folder (refused if not empty, unless --force)")
+    p.add_argument("--formats", nargs="+", metavar="FORMAT",
+                   help=f"formats to write, names or a comma list: {', '.join(FORMATS)}, all (default: all; "
+                        "executorch is skipped when the package is not installed)")
+    p.add_argument("--calib", metavar="DATA", help="RoNIN-layout sequences for int8 calibration "
+                                                   "(default: the bundled synthetic calibration split)")
+    p.add_argument("--heldout", metavar="DATA", help="RoNIN-layout sequences for int8's ATE criterion "
+                                                     "(default: the bundled synthetic held-out split)")
+    p.add_argument("--latency-runs", type=int, default=300, help="runs per model when timing int8 (default 300)")
+    p.add_argument("--force", action="store_true", help="replace a non-empty --out (swapped in at the end)")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--json", action="store_true", help="print the manifest as JSON")
+    p.set_defaults(func=_cmd_export)
+
+
+def _summary(manifest: dict) -> str:
+    from ..console import table
+
+    rows = []
+    for a in manifest["artifacts"]:
+        check = a["export_check"]
+        rows.append([a["name"], a["path"], a["precision"], a["batch"], f"{a['size_bytes'] / 2**20:.2f}",
+                     f"{check['max_abs_diff']:.2e}", f"{a['tolerance']['max_abs']:g}", "ok"])
+    for f in manifest["failed"]:
+        rows.append([f["name"], "-", "", "", "", "", "", f"FAILED ({f.get('kind', 'error')})"])
+    for s in manifest["skipped"]:
+        rows.append([s["name"], "-", "", "", "", "", "", "skipped"])
+    lines = [table(["format", "file", "precision", "batch", "MB", "max diff", "tolerance", "status"], rows)]
+    for f in manifest["failed"]:
+        lines.append(f"{f['name']}: {f['error']}")
+    for s in manifest["skipped"]:
+        lines.append(f"{s['name']} skipped: {s['reason']}")
+    mobile = next((a for a in manifest["artifacts"] if a["name"] == "mobile"), None)
+    if mobile:
+        u = mobile["mobile_usability"]
+        lines.append("mobile EPs: " + ", ".join(
+            f"{ep} {u[ep]['verdict']} ({u[ep]['supported_nodes']}/{u[ep]['nodes']} nodes, {u[ep]['partitions']} partition(s))"
+            for ep in ("nnapi", "coreml_mlprogram", "coreml_neuralnetwork")))
+    int8 = next((a for a in manifest["artifacts"] if a["name"] == "int8"), None)
+    if int8:
+        q = int8["quantization"]
+        lat = ", ".join(f"{k} {v:.2f} ms" for k, v in q["latency_ms"].items())
+        lines.append(f"int8: {q['activation_type']} activations, {q['calibration_method']} calibration, "
+                     f"ATE {q['ate_change_pct']:+.2f} % ({len(q['excluded_nodes'])} node(s) in float); latency {lat}")
+    return "\n".join(lines)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from . import ExportInputError, exit_code, export_artifacts
+
+    try:
+        manifest = export_artifacts(
+            args.checkpoint, args.out, formats=args.formats, calib_dir=args.calib, force=args.force,
+            progress=not args.quiet, heldout_dir=args.heldout, latency_runs=args.latency_runs,
+        )
+    except ExportInputError as exc:
+        print(f"tinyio-export: error: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(manifest, indent=2, default=str))
+    else:
+        print(f"wrote {args.out} ({len(manifest['artifacts'])} artifact(s), manifest.json)\n")
+        print(_summary(manifest))
+    return exit_code(manifest)

@@ -1,0 +1,47 @@
+"""ExecuTorch program (`.pte`) with the XNNPACK delegate: optional, needs the `executorch` package.
+
+When `import executorch` fails the format is skipped with `ToolMissing` (listed in the manifest's
+`skipped`), never a crash. The program has a fixed batch of 1 (what an app runs per window).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..checkpoint import atomic_write
+
+
+class ToolMissing(RuntimeError):
+    """The tool a format needs is not installed."""
+
+
+def executorch_version() -> str:
+    """The installed executorch version; raises ToolMissing when it cannot be imported."""
+    try:
+        import executorch  # noqa: F401
+    except Exception as exc:  # ImportError, or a broken install
+        raise ToolMissing(f"executorch is not installed ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+                          "install it with `pip install executorch` (or the `executorch` extra) to write tinyio.pte") from None
+    try:
+        from importlib.metadata import version
+
+        return version("executorch")
+    except Exception:  # pragma: no cover
+        return getattr(executorch, "__version__", "unknown")
+
+
+def export_executorch(deploy: nn.Module, path: Path, probe: np.ndarray) -> dict[str, Any]:  # pragma: no cover - needs executorch
+    """torch.export -> to_edge_transform_and_lower(XnnpackPartitioner) -> to_executorch, written atomically."""
+    version = executorch_version()
+    from executorch.backends.xnnpack.partition.xnnpack_partitioner import XnnpackPartitioner
+    from executorch.exir import to_edge_transform_and_lower
+
+    example = (torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32)),)
+    exported = torch.export.export(deploy.eval(), example)
+    program = to_edge_transform_and_lower(exported, partitioner=[XnnpackPartitioner()]).to_executorch()
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(program.buffer))
+    return {"exporter": f"executorch {version}", "delegate": "XnnpackPartitioner", "batch": 1}

@@ -1,0 +1,205 @@
+"""The mobile-EP variant: the same network written with 2-D ops only, fixed batch 1, for NNAPI and CoreML.
+
+ONNX Runtime's NNAPI EP (and XNNPACK) accept only 2-D Conv and 2-D pools, and NNAPI has no ReduceMax.
+`to_mobile` rewrites a deploy model in torch, weight for weight: every Conv1d(k, s, p) becomes a
+Conv2d((1, k), (1, s), (0, p)) on [B, C, 1, L] tensors, every MaxPool1d a MaxPool2d((1, k)), and DPAA's
+reductions become 2-D pools every EP lists: the temporal mean/max are Average/MaxPool2d over (1, L), the
+channel mean/max a Transpose plus Average/MaxPool2d over (C, 1) (NNAPI has no ReduceMax, CoreML's
+NeuralNetwork format no ReduceMean or Unsqueeze). The input contract is unchanged (``imu`` [1, 6, 200];
+a Reshape to [1, 6, 1, 200] is inside the graph). `mobile_usability` records what
+onnxruntime.tools' usability checker says for NNAPI and CoreML, plus the caveats it does not check.
+"""
+from __future__ import annotations
+
+import copy
+import io
+import logging
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from ..nets.blocks import DPAA, TemporalPool
+from .onnx import check_io_contract, finish_onnx, simplify, torch_to_onnx
+
+
+def conv2d_from_conv1d(conv: nn.Conv1d) -> nn.Conv2d:
+    if isinstance(conv.padding, str):
+        raise ValueError(f"Conv1d with padding={conv.padding!r} is not supported by the mobile rewrite")
+    new = nn.Conv2d(conv.in_channels, conv.out_channels, (1, conv.kernel_size[0]), (1, conv.stride[0]),
+                    (0, conv.padding[0]), (1, conv.dilation[0]), conv.groups, conv.bias is not None,
+                    padding_mode=conv.padding_mode)
+    with torch.no_grad():
+        new.weight.copy_(conv.weight.unsqueeze(2))
+        if conv.bias is not None:
+            new.bias.copy_(conv.bias)
+    return new.to(conv.weight.dtype)
+
+
+def maxpool2d_from_maxpool1d(pool: nn.MaxPool1d) -> nn.MaxPool2d:
+    k, s, p, d = (v[0] if isinstance(v, tuple) else v for v in (pool.kernel_size, pool.stride, pool.padding, pool.dilation))
+    return nn.MaxPool2d((1, k), (1, s), (0, p), (1, d), ceil_mode=pool.ceil_mode)
+
+
+class DPAA2d(nn.Module):
+    """DPAA on [B, C, 1, L] tensors with NNAPI/CoreML-friendly reductions (same numbers as DPAA)."""
+
+    def __init__(self, dpaa: DPAA) -> None:
+        super().__init__()
+        self.fc1 = conv2d_from_conv1d(dpaa.fc1)
+        self.fc2 = conv2d_from_conv1d(dpaa.fc2)
+        self.temporal = conv2d_from_conv1d(dpaa.temporal)
+        alpha_beta = torch.softmax(dpaa.fusion_logits.detach(), dim=0)
+        self.alpha, self.beta = float(alpha_beta[0]), float(alpha_beta[1])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        channels, length = x.shape[1], x.shape[3]
+        avg_t = F.avg_pool2d(x, (1, length))  # AveragePool over (1, L): [B, C, 1, 1]
+        max_t = F.max_pool2d(x, (1, length))  # MaxPool over (1, L): [B, C, 1, 1]
+        w_c = torch.sigmoid(self.fc2(F.relu(self.fc1(avg_t))) + self.fc2(F.relu(self.fc1(max_t))))
+        xt = x.transpose(1, 2)  # [B, 1, C, L]: channels become the pooled axis
+        mean_c = F.avg_pool2d(xt, (channels, 1))  # [B, 1, 1, L]
+        max_c = F.max_pool2d(xt, (channels, 1))  # [B, 1, 1, L]
+        w_t = torch.sigmoid(self.temporal(torch.cat([mean_c, max_c], dim=1)))
+        return self.alpha * (x * w_c) + self.beta * (x * w_t)
+
+
+_UNSUPPORTED_1D = (nn.BatchNorm1d, nn.AvgPool1d, nn.AdaptiveAvgPool1d, nn.AdaptiveMaxPool1d, nn.ConvTranspose1d, TemporalPool)
+
+
+def _convert(module: nn.Module) -> nn.Module:
+    if isinstance(module, DPAA):
+        return DPAA2d(module)
+    if isinstance(module, nn.Conv1d):
+        return conv2d_from_conv1d(module)
+    if isinstance(module, nn.MaxPool1d):
+        return maxpool2d_from_maxpool1d(module)
+    if isinstance(module, _UNSUPPORTED_1D):
+        raise ValueError(f"the mobile rewrite does not handle {type(module).__name__} (export the deploy form)")
+    for name, child in list(module.named_children()):
+        setattr(module, name, _convert(child))
+    return module
+
+
+class MobileWrapper(nn.Module):
+    """imu [B, C, L] -> Reshape to [B, C, 1, L] -> the 2-D network -> velocity [B, 2]."""
+
+    def __init__(self, net2d: nn.Module) -> None:
+        super().__init__()
+        self.net = net2d
+        self.config = getattr(net2d, "config", None)
+
+    def forward(self, imu: torch.Tensor) -> torch.Tensor:
+        batch, channels, length = imu.shape
+        return self.net(imu.reshape(batch, channels, 1, length))  # a Reshape: CoreML NeuralNetwork has no Unsqueeze
+
+
+def to_mobile(deploy: nn.Module) -> MobileWrapper:
+    """A 2-D copy of a deploy-form TinyIO or R-ResNet (the input model is untouched)."""
+    return MobileWrapper(_convert(copy.deepcopy(deploy).eval())).eval()
+
+
+# ------------------------------------------------------------------------------------ usability check
+_RANK_CAVEATS = {  # op -> spatial rank an EP needs (the checker lists these caveats but does not check them)
+    "Conv": 2, "MaxPool": 2, "AveragePool": 2, "GlobalAveragePool": 2, "GlobalMaxPool": 2,
+}
+
+
+def _spatial_rank_violations(model: Any) -> list[str]:
+    """Conv/pool nodes whose input is not 4-D (NNAPI: "Only 2D Conv/Pool is supported")."""
+    from onnx import shape_inference
+
+    inferred = shape_inference.infer_shapes(model)
+    ranks = {v.name: len(v.type.tensor_type.shape.dim) for v in
+             (*inferred.graph.input, *inferred.graph.value_info, *inferred.graph.output)}
+    out = []
+    for node in inferred.graph.node:
+        need = _RANK_CAVEATS.get(node.op_type)
+        rank = ranks.get(node.input[0]) if node.input else None
+        if need is not None and rank is not None and rank != need + 2:
+            out.append(f"{node.op_type}:{node.name} (input rank {rank})")
+    return out
+
+
+def _partition_summary(info: Any) -> dict[str, Any]:
+    return {
+        "verdict": info.suitability().name,
+        "nodes": info.num_nodes,
+        "supported_nodes": info.num_supported_nodes,
+        "partitions": info.num_partitions,
+        "partition_sizes": [len(g) for g in info.supported_groups],
+        "unsupported_ops": sorted(info.unsupported_ops),
+        "unsupported_due_to_dynamic_shape": info.nodes_unsupported_due_to_dynamic_input,
+        "unsupported_due_to_rank": info.num_unsupported_nodes_due_to_rank,
+        "unchecked_caveats": info.supported_ops_checker.get_caveats(),
+    }
+
+
+def mobile_usability(path: Path) -> dict[str, Any]:
+    """What onnxruntime.tools.check_onnx_model_mobile_usability says about `path`, as a dict.
+
+    Runs the checker's own steps through its python API (BASIC-level optimization as the .ort
+    conversion does, shape inference, the per-EP partitioning with fixed shapes required) and keeps
+    its log. Adds the one caveat the checker prints but does not check: Conv/pool nodes must be 2-D.
+    """
+    import onnx
+    from onnxruntime.tools.mobile_helpers import usability_checker as uc
+    from onnxruntime.tools.onnx_model_utils import ModelProtoWithShapeInfo, optimize_model
+
+    log = io.StringIO()
+    logger = logging.getLogger("tinyio_export.mobile_usability")
+    logger.propagate = False
+    logger.setLevel(logging.INFO)
+    handler = logging.StreamHandler(log)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    logger.addHandler(handler)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            optimized = Path(tmp) / "model.onnx"
+            optimize_model(Path(path), optimized, use_external_initializers=False)
+            shaped = ModelProtoWithShapeInfo(optimized).model_with_shape_info
+            analyses = {
+                "nnapi": uc.check_nnapi_partitions(shaped, True),
+                "coreml_mlprogram": uc.check_coreml_partitions(shaped, True, "coreml_supported_mlprogram_ops.md"),
+                "coreml_neuralnetwork": uc.check_coreml_partitions(shaped, True, "coreml_supported_neuralnetwork_ops.md"),
+            }
+            for name, info in analyses.items():
+                info.print_analysis(logger, name)
+            rank_violations = _spatial_rank_violations(onnx.load(str(optimized)))
+    finally:
+        logger.removeHandler(handler)
+    result: dict[str, Any] = {"tool": "onnxruntime.tools.check_onnx_model_mobile_usability (python API)"}
+    for name, info in analyses.items():
+        summary = _partition_summary(info)
+        if name == "nnapi" and rank_violations:  # NNAPI: "Only 2D Conv/Pool is supported"
+            summary["not_2d"] = rank_violations
+        summary["all_nodes_supported"] = (summary["supported_nodes"] == summary["nodes"] and summary["partitions"] == 1
+                                          and not summary.get("not_2d"))
+        result[name] = summary
+    result["log"] = [line for line in log.getvalue().splitlines() if line.strip()]
+    return result
+
+
+def export_mobile(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
+                  workdir: Path) -> dict[str, Any]:
+    """Write the fixed-batch-1, 2-D-only ONNX file; returns its manifest report (incl. the usability verdicts)."""
+    config = deploy.config
+    mobile = to_mobile(deploy)
+    example = torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32))
+    with torch.no_grad():  # the rewrite itself must not change the numbers
+        rewrite_diff = float((mobile(example) - deploy(example)).abs().max())
+    if rewrite_diff > 1e-4:
+        raise RuntimeError(f"the 2-D rewrite changed the output by {rewrite_diff:.3g}")
+    warnings_out: list[str] = []
+    raw = torch_to_onnx(mobile, example, workdir / "mobile_raw.onnx", dynamic_batch=False, warnings_out=warnings_out)
+    simplified, simp = simplify(raw, probe, fixed_batch=1)
+    check_io_contract(simplified, config.window, 1, config.in_channels, config.out_dim)
+    info = finish_onnx(simplified, path, metadata)
+    usability = mobile_usability(path)
+    ops = sorted({n.op_type for n in simplified.graph.node})
+    return {**info, "rewrite_max_abs_diff": rewrite_diff, "simplify": simp, "warnings": warnings_out, "ops": ops,
+            "mobile_usability": usability}

@@ -1,0 +1,122 @@
+"""Run an exported artifact in its own runtime: one callable per manifest entry (the verify step reuses these).
+
+`load_runner(entry, directory)(x)` takes windows ``(N, 6, window)`` float32 and returns ``(N, 2)`` float32.
+ONNX-family files (.onnx, .ort) run on an ONNX Runtime CPU session with one thread; TorchScript on
+torch.jit.load; the lite-interpreter file on torch.jit.mobile; ExecuTorch on executorch.runtime.
+Fixed-batch files are fed in chunks of their batch (the last chunk zero-padded).
+"""
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+Runner = Callable[[np.ndarray], np.ndarray]
+DYNAMIC_CHUNK = 256  # windows per call for dynamic-batch files (bounded memory)
+
+
+def _as_windows(x: np.ndarray) -> np.ndarray:
+    x = np.ascontiguousarray(x, dtype=np.float32)
+    if x.ndim != 3:
+        raise ValueError(f"windows must have shape (N, channels, window), got {x.shape}")
+    return x
+
+
+def _chunked(call: Callable[[np.ndarray], np.ndarray], batch: int | None) -> Runner:
+    """Feed `call` in chunks: of exactly `batch` (zero-padded) for fixed-batch files, else up to DYNAMIC_CHUNK."""
+
+    def run(x: np.ndarray) -> np.ndarray:
+        x = _as_windows(x)
+        n = x.shape[0]
+        if n == 0:
+            return np.zeros((0, 2), np.float32)
+        size = batch or DYNAMIC_CHUNK
+        outs = []
+        for i in range(0, n, size):
+            chunk = x[i:i + size]
+            m = chunk.shape[0]
+            if batch and m < batch:
+                chunk = np.concatenate([chunk, np.zeros((batch - m, *x.shape[1:]), np.float32)])
+            outs.append(np.asarray(call(chunk), dtype=np.float32).reshape(chunk.shape[0], -1)[:m])
+        return np.concatenate(outs)
+
+    return run
+
+
+def onnxruntime_runner(path: Path, threads: int = 1) -> Runner:
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.log_severity_level = 3
+    session = ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
+    inp = session.get_inputs()[0]
+    batch = inp.shape[0] if isinstance(inp.shape[0], int) and inp.shape[0] > 0 else None
+    out_name = session.get_outputs()[0].name
+    runner = _chunked(lambda chunk: session.run([out_name], {inp.name: chunk})[0], batch)
+    runner.session = session  # type: ignore[attr-defined]
+    return runner
+
+
+def _torch_call(module: Any) -> Callable[[np.ndarray], np.ndarray]:
+    import torch
+
+    def call(chunk: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return module(torch.from_numpy(chunk)).numpy()
+
+    return call
+
+
+def torchscript_runner(path: Path, batch: int | None = None) -> Runner:
+    import torch
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        module = torch.jit.load(str(path), map_location="cpu").eval()
+    return _chunked(_torch_call(module), batch)
+
+
+def lite_runner(path: Path, batch: int | None = None) -> Runner:
+    from torch.jit.mobile import _load_for_lite_interpreter
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        module = _load_for_lite_interpreter(str(path))
+    return _chunked(_torch_call(module), batch)
+
+
+def executorch_runner(path: Path, batch: int | None = 1) -> Runner:  # pragma: no cover - needs executorch
+    import torch
+    from executorch.runtime import Runtime
+
+    method = Runtime.get().load_program(str(path)).load_method("forward")
+
+    def call(chunk: np.ndarray) -> np.ndarray:
+        return method.execute([torch.from_numpy(chunk)])[0].numpy()
+
+    return _chunked(call, batch or 1)
+
+
+_RUNTIMES: dict[str, Callable[..., Runner]] = {
+    "onnxruntime": lambda path, batch: onnxruntime_runner(path),
+    "torch.jit": torchscript_runner,
+    "torch.lite": lite_runner,
+    "executorch": executorch_runner,
+}
+
+
+def load_runner(artifact_entry: Mapping[str, Any], directory: str | Path) -> Runner:
+    """The callable that runs one manifest artifact (`path` is relative to `directory`) in its runtime."""
+    runtime = artifact_entry.get("runtime")
+    if runtime not in _RUNTIMES:
+        raise ValueError(f"artifact {artifact_entry.get('name')!r}: unknown runtime {runtime!r}")
+    path = Path(directory) / artifact_entry["path"]
+    if not path.is_file():
+        raise FileNotFoundError(f"artifact {artifact_entry.get('name')!r}: no such file {path}")
+    batch = artifact_entry.get("batch")
+    return _RUNTIMES[runtime](path, batch if isinstance(batch, int) else None)

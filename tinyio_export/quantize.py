@@ -1,0 +1,376 @@
+"""int8 (ONNX Runtime static QDQ quantization) and fp16 versions of the exported ONNX model.
+
+int8, in order (`quantize_int8`):
+
+1. `quant_pre_process` (shape inference + basic graph optimization) of the fp32 file.
+2. Activation type by measurement: QUInt8 and QInt8 activations (QInt8 per-channel weights, MinMax)
+   are both quantized and timed beside the fp32 model (batch 1, one thread, interleaved rounds,
+   median); the faster one is kept. The figures go into the manifest.
+3. Calibration method: MinMax, Entropy and Percentile are each tried with that activation type; the one
+   with the lowest ATE (the caller's `ate_fn(onnx_path) -> float`) is kept.
+4. Per-layer error (`onnxruntime.quantization.qdq_loss_debug`): the SQNR of each quantized activation
+   (its own QDQ error) and weight; a node's score is the worst (lowest) SQNR among its inputs.
+5. While the int8 ATE is more than `tolerance_pct` % above the float model's, the worst-scored nodes
+   are kept in float (`nodes_to_exclude`), greedily, in growing steps (1, 2, 3, 4, 6, 8, 11, 16, ...).
+
+RepVGG-style reparameterized convs are known to quantize badly (QARepVGG); step 5 is the remedy
+short of quantization-aware training. With random weights the ATE is meaningless: tests pass a fake
+`ate_fn`; `default_ate_fn` evaluates held-out RoNIN-layout sequences.
+
+fp16 (`convert_fp16`): onnxruntime.transformers.float16.convert_float_to_float16 with float32 I/O.
+"""
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import statistics
+import time
+import warnings
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping, Sequence
+
+import numpy as np
+from onnxruntime.quantization import CalibrationDataReader
+
+from .checkpoint import file_sha256
+
+ACTIVATION_TYPES = ("QUInt8", "QInt8")
+METHODS = ("MinMax", "Entropy", "Percentile")
+EXCLUSION_STEPS = (1, 2, 3, 4, 6, 8, 11, 16, 22, 32, 45, 64, 90, 128)
+AteFn = Callable[[Path], float]
+
+
+# ------------------------------------------------------------------------------------ calibration data
+def calibration_windows(sequences: Sequence[Any], window: int = 200, step: int = 10, max_windows: int = 512) -> np.ndarray:
+    """RoNIN windows of the sequences (make_windows), evenly subsampled to at most `max_windows`; float32 (M, 6, window)."""
+    from tinyio_runtime.ronin import make_windows
+
+    parts = [make_windows(seq, window, step)[0] for seq in sequences]
+    windows = np.concatenate(parts) if parts else np.zeros((0, 6, window), np.float32)
+    if len(windows) > max_windows:
+        windows = windows[np.linspace(0, len(windows) - 1, max_windows).round().astype(int)]
+    return np.ascontiguousarray(windows, dtype=np.float32)
+
+
+class WindowReader(CalibrationDataReader):
+    """A CalibrationDataReader over a window array, in batches (rewindable)."""
+
+    def __init__(self, windows: np.ndarray, batch_size: int = 16, input_name: str = "imu") -> None:
+        self.windows, self.batch_size, self.input_name = windows, int(batch_size), input_name
+        self._i = 0
+
+    def get_next(self) -> dict[str, np.ndarray] | None:
+        if self._i >= len(self.windows):
+            return None
+        chunk = self.windows[self._i:self._i + self.batch_size]
+        self._i += self.batch_size
+        return {self.input_name: np.ascontiguousarray(chunk, dtype=np.float32)}
+
+    def rewind(self) -> None:
+        self._i = 0
+
+
+# ------------------------------------------------------------------------------------------- ATE
+def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = 10) -> AteFn:
+    """ate_fn(onnx_path): mean ATE (m) over `sequences` of the file run on ONNX Runtime (1 thread).
+
+    Windows by tinyio_runtime.ronin.make_windows(seq, window, step); positions by RoNIN's
+    reconstruction (tinyio_runtime.metrics.ronin_trajectory from the first ground-truth position);
+    ATE against the ground-truth xy (tinyio_runtime.metrics.ate).
+    """
+    from tinyio_runtime.metrics import ate, ronin_trajectory
+    from tinyio_runtime.ronin import make_windows
+
+    from .export.runners import onnxruntime_runner
+
+    prepared = []
+    for seq in sequences:
+        x, _, starts = make_windows(seq, window, step)
+        if len(starts) >= 2:
+            prepared.append((seq, x, starts))
+    if not prepared:
+        raise ValueError("no held-out sequence is long enough for two windows")
+
+    def ate_fn(onnx_path: Path) -> float:
+        run = onnxruntime_runner(Path(onnx_path))
+        values = []
+        for seq, x, starts in prepared:
+            pos = ronin_trajectory(seq.ts, starts, run(x), seq.gt_pos[0, :2])
+            values.append(ate(pos, seq.gt_pos[:, :2]))
+        return float(np.mean(values))
+
+    ate_fn.description = (f"mean ATE over {len(prepared)} held-out sequences "  # type: ignore[attr-defined]
+                          f"({', '.join(s.name for s, _, _ in prepared)}), window {window}, step {step}")
+    return ate_fn
+
+
+# ---------------------------------------------------------------------------------------- latency
+def compare_latency(paths: Mapping[str, Path], runs: int = 300, window: int = 200, channels: int = 6,
+                    rounds: int = 3, warmup: int = 10) -> dict[str, dict[str, float]]:
+    """Batch-1, one-thread latency of each ONNX file, in interleaved rounds (fairer on a shared CPU); ms."""
+    from .export.onnx import ort_session
+
+    x = np.random.default_rng(0).normal(size=(1, channels, window)).astype(np.float32)
+    sessions = {name: ort_session(Path(p), threads=1) for name, p in paths.items()}
+    feeds = {name: {s.get_inputs()[0].name: x} for name, s in sessions.items()}
+    for name, s in sessions.items():
+        for _ in range(warmup):
+            s.run(None, feeds[name])
+    times: dict[str, list[float]] = {name: [] for name in sessions}
+    per_round = max(1, runs // rounds)
+    for _ in range(rounds):
+        for name, s in sessions.items():
+            feed = feeds[name]
+            for _ in range(per_round):
+                t0 = time.perf_counter()
+                s.run(None, feed)
+                times[name].append((time.perf_counter() - t0) * 1e3)
+    return {name: {"median_ms": statistics.median(t), "mean_ms": statistics.fmean(t),
+                   "p90_ms": float(np.percentile(t, 90)), "runs": len(t)} for name, t in times.items()}
+
+
+# ----------------------------------------------------------------------------------- quantization
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """ONNX Runtime's quantization tools log (and warn) freely through the root logger: keep it quiet."""
+    root = logging.getLogger()
+    level = root.level
+    root.setLevel(logging.CRITICAL + 1)
+    try:
+        with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        root.setLevel(level)
+
+
+def pre_process(float_path: Path, out_path: Path) -> Path:
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    with _quiet():
+        quant_pre_process(str(float_path), str(out_path), skip_symbolic_shape=True)
+    return out_path
+
+
+def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activation_type: str, method: str,
+                 nodes_to_exclude: Sequence[str] = (), cache_dir: Path | None = None, batch_size: int = 16) -> Path:
+    """One QDQ static quantization: per-channel QInt8 weights, `activation_type` activations, `method` calibration.
+
+    Calibration ranges are cached per method in `cache_dir` (they do not depend on the activation type
+    or on the excluded nodes), so the search re-quantizes without re-calibrating.
+    """
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+
+    cache = (Path(cache_dir) / f"calibration-{method}.json") if cache_dir is not None else None
+    with _quiet():
+        quantize_static(
+            str(pre_path), str(out_path), calibration_data_reader=WindowReader(windows, batch_size),
+            quant_format=QuantFormat.QDQ, per_channel=True, reduce_range=False,
+            activation_type=QuantType[activation_type], weight_type=QuantType.QInt8,
+            calibrate_method=CalibrationMethod[method], nodes_to_exclude=list(nodes_to_exclude) or None,
+            calibration_cache_path=cache,
+        )
+    return out_path
+
+
+def per_layer_errors(float_path: Path, qdq_path: Path, windows: np.ndarray, workdir: Path,
+                     batch_size: int = 8) -> list[dict[str, Any]]:
+    """Per quantized node of the float (pre-processed) model: SQNR (dB) of its quantized inputs and weight.
+
+    `activation_sqnr_db`: each input activation against its own QDQ round trip in the int8 model;
+    `weight_sqnr_db`: the float weight against its dequantized int8 weight; `output_xmodel_sqnr_db`: the
+    node's output in the int8 model against the float model's (accumulated error); `score_db`: the
+    lowest input SQNR. Sorted worst (lowest score) first.
+    """
+    import onnx
+    from onnxruntime.quantization import qdq_loss_debug as qd
+
+    aug_float, aug_qdq = workdir / "debug_float.onnx", workdir / "debug_qdq.onnx"
+    with _quiet():
+        qd.modify_model_output_intermediate_tensors(str(float_path), str(aug_float))
+        qd.modify_model_output_intermediate_tensors(str(qdq_path), str(aug_qdq))
+        float_acts = qd.collect_activations(str(aug_float), WindowReader(windows, batch_size))
+        qdq_acts = qd.collect_activations(str(aug_qdq), WindowReader(windows, batch_size))
+        act_err = qd.compute_activation_error(qd.create_activation_matching(qdq_acts, float_acts))
+        weight_err = {name: _sqnr_db(m["float"], m["dequantized"])
+                      for name, m in qd.create_weight_matching(str(float_path), str(qdq_path)).items()}
+    quantized_nodes = _quantized_node_names(onnx.load(str(qdq_path)))
+    rows = []
+    for node in onnx.load(str(float_path)).graph.node:
+        if node.name not in quantized_nodes:
+            continue
+        acts = {t: act_err[t]["qdq_err"] for t in node.input if t in act_err}
+        weights = {t: weight_err[t] for t in node.input if t in weight_err}
+        scores = [*acts.values(), *weights.values()]
+        if not scores:
+            continue
+        out = act_err.get(node.output[0], {}).get("xmodel_err") if node.output else None
+        rows.append({"node": node.name, "op": node.op_type, "score_db": float(min(scores)),
+                     "activation_sqnr_db": {k: float(v) for k, v in acts.items()},
+                     "weight_sqnr_db": {k: float(v) for k, v in weights.items()},
+                     "output_xmodel_sqnr_db": None if out is None else float(out)})
+    rows.sort(key=lambda r: r["score_db"])
+    return rows
+
+
+def _sqnr_db(reference: Any, test: Any) -> float:
+    """qdq_loss_debug's SQNR (20 log10 |x| / |x - y|), also for scalar weights (which its helper rejects)."""
+    from onnxruntime.quantization.qdq_loss_debug import compute_signal_to_quantization_noice_ratio
+
+    return float(compute_signal_to_quantization_noice_ratio(np.atleast_1d(np.asarray(reference, np.float32)),
+                                                            np.atleast_1d(np.asarray(test, np.float32))))
+
+
+def _quantized_node_names(qdq_model: Any) -> set[str]:
+    """Names of the nodes of a QDQ model that read at least one DequantizeLinear output."""
+    dq_outputs = {o for n in qdq_model.graph.node if n.op_type == "DequantizeLinear" for o in n.output}
+    return {n.name for n in qdq_model.graph.node
+            if n.op_type not in ("QuantizeLinear", "DequantizeLinear") and any(i in dq_outputs for i in n.input)}
+
+
+def _memoized_by_content(ate_fn: AteFn) -> AteFn:
+    """ate_fn that evaluates each distinct file content once (e.g. two methods giving the same model)."""
+    seen: dict[str, float] = {}
+
+    def wrapped(path: Path) -> float:
+        key = file_sha256(path)
+        if key not in seen:
+            seen[key] = float(ate_fn(path))
+        return seen[key]
+
+    wrapped.description = getattr(ate_fn, "description", getattr(ate_fn, "__name__", "caller-supplied ate_fn"))  # type: ignore[attr-defined]
+    return wrapped
+
+
+def _change_pct(value: float, reference: float) -> float:
+    return (value - reference) / reference * 100.0 if reference else (0.0 if value == reference else float("inf"))
+
+
+def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_fn: AteFn, workdir: Path,
+                  metadata: Mapping[str, str], activation_types: Sequence[str] = ACTIVATION_TYPES,
+                  methods: Sequence[str] = METHODS, tolerance_pct: float = 5.0, max_excluded: int | None = 64,
+                  latency_runs: int = 300, debug_windows: int = 32,
+                  log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """The int8 search (module docstring); writes `out_path` only when the ATE criterion is met.
+
+    Returns the manifest's `quantization` report; `criterion.met` says whether `out_path` was written.
+    """
+    import onnx
+
+    from .export.onnx import finish_onnx, opset_of
+
+    say = log or (lambda message: None)
+    workdir.mkdir(parents=True, exist_ok=True)
+    ate_fn = _memoized_by_content(ate_fn)
+    if len(windows) == 0:
+        raise ValueError("no calibration windows")
+    pre = pre_process(float_path, workdir / "pre.onnx")
+
+    # 2. activation type, by latency
+    candidates = {}
+    for act in activation_types:
+        candidates[act] = quantize_qdq(pre, workdir / f"int8-{act}-MinMax.onnx", windows, activation_type=act,
+                                       method="MinMax", cache_dir=workdir)
+    latency = compare_latency({"fp32": float_path, **candidates}, runs=latency_runs,
+                              window=windows.shape[2], channels=windows.shape[1])
+    act_type = min(activation_types, key=lambda a: latency[a]["median_ms"])
+    say(f"activation type {act_type}: " + ", ".join(f"{k} {v['median_ms']:.2f} ms" for k, v in latency.items()))
+
+    # 3. calibration method, by ATE
+    float_ate = float(ate_fn(float_path))
+    limit = float_ate * (1 + tolerance_pct / 100.0)
+    tried = []
+    for method in methods:
+        path = candidates[act_type] if method == "MinMax" else quantize_qdq(
+            pre, workdir / f"int8-{act_type}-{method}.onnx", windows, activation_type=act_type, method=method,
+            cache_dir=workdir)
+        value = float(ate_fn(path))
+        tried.append({"method": method, "ate": value, "ate_change_pct": _change_pct(value, float_ate), "path": path,
+                      "sha256": file_sha256(path)})
+        same = [t["method"] for t in tried[:-1] if t["sha256"] == tried[-1]["sha256"]]
+        if same:
+            tried[-1]["note"] = f"the same quantized model as {same[0]} (identical calibration ranges)"
+        say(f"{method}: ATE {value:.4f} m ({tried[-1]['ate_change_pct']:+.2f} %)")
+    best = min(tried, key=lambda t: t["ate"])
+    method, current, current_ate = best["method"], best["path"], best["ate"]
+
+    # 4. per-layer error of the best plain model
+    debug_x = windows[np.linspace(0, len(windows) - 1, min(debug_windows, len(windows))).round().astype(int)]
+    layers = per_layer_errors(pre, current, debug_x, workdir)
+
+    # 5. greedy exclusion
+    excluded: list[str] = []
+    steps = []
+    ranking = [row["node"] for row in layers]
+    cap = len(ranking) if max_excluded is None else min(len(ranking), int(max_excluded))
+    for count in [c for c in EXCLUSION_STEPS if c <= cap] + ([cap] if cap not in EXCLUSION_STEPS else []):
+        if current_ate <= limit:
+            break
+        excluded = ranking[:count]
+        current = quantize_qdq(pre, workdir / f"int8-exclude-{count}.onnx", windows, activation_type=act_type,
+                               method=method, nodes_to_exclude=excluded, cache_dir=workdir)
+        current_ate = float(ate_fn(current))
+        steps.append({"excluded": count, "ate": current_ate, "ate_change_pct": _change_pct(current_ate, float_ate)})
+        say(f"{count} node(s) in float: ATE {current_ate:.4f} m ({steps[-1]['ate_change_pct']:+.2f} %)")
+    met = current_ate <= limit
+    report: dict[str, Any] = {
+        "format": "QDQ", "weight_type": "QInt8", "per_channel": True, "reduce_range": False,
+        "activation_type": act_type,
+        "activation_type_choice": (f"{act_type} activations measured fastest here (batch 1, 1 thread, "
+                                   f"{latency[act_type]['runs']} runs, median)"),
+        "latency_ms": {k: round(v["median_ms"], 4) for k, v in latency.items()},
+        "latency": latency,
+        "speedup_vs_fp32": {a: latency["fp32"]["median_ms"] / latency[a]["median_ms"] for a in activation_types},
+        "calibration_method": method,
+        "calibration_windows": int(len(windows)),
+        "methods": [{k: v for k, v in t.items() if k not in ("path", "sha256")} for t in tried],
+        "float_ate": float_ate, "int8_ate": current_ate, "ate_change_pct": _change_pct(current_ate, float_ate),
+        "ate_description": getattr(ate_fn, "description", getattr(ate_fn, "__name__", "caller-supplied ate_fn")),
+        "criterion": {"ate_change_pct_max": tolerance_pct, "met": met},
+        "excluded_nodes": excluded, "exclusion_steps": steps,
+        "per_layer_errors": layers[:10], "per_layer_error_metric": (
+            "SQNR in dB (qdq_loss_debug.compute_signal_to_quantization_noice_ratio), lower is worse; "
+            f"measured on {len(debug_x)} calibration windows, before any exclusion"),
+        "quantized_nodes": None,
+    }
+    if met:
+        model = onnx.load(str(current))
+        report["quantized_nodes"] = len(_quantized_node_names(model))
+        report["opset"] = opset_of(model)
+        finish_onnx(model, out_path, metadata, opset=opset_of(model))
+    return report
+
+
+# ---------------------------------------------------------------------------------------------- fp16
+def convert_fp16(float_path: Path, out_path: Path, metadata: Mapping[str, str]) -> dict[str, Any]:
+    """float16 weights and compute, float32 `imu`/`velocity` (Cast nodes at the edges); written atomically."""
+    import onnx
+    from onnxruntime.transformers.float16 import convert_float_to_float16
+
+    from .export.onnx import finish_onnx, opset_of, topological_sort
+
+    messages: list[str] = []
+
+    class _Collect(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            line = " ".join(record.getMessage().split())[:300]
+            if line not in messages:
+                messages.append(line)
+
+    handler = _Collect(logging.WARNING)
+    logger = logging.getLogger("onnxruntime.transformers.float16")
+    logger.addHandler(handler)
+    propagate, logger.propagate = logger.propagate, False
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            model = convert_float_to_float16(onnx.load(str(float_path)), keep_io_types=True)
+    finally:
+        logger.removeHandler(handler)
+        logger.propagate = propagate
+    messages += [" ".join(str(w.message).split())[:300] for w in caught]
+    topological_sort(model.graph)  # the converter appends its Cast nodes at the end
+    finish_onnx(model, out_path, metadata, opset=opset_of(model))
+    return {"converter": "onnxruntime.transformers.float16.convert_float_to_float16(keep_io_types=True)",
+            "opset": opset_of(model), "warnings": messages[:20]}

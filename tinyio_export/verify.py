@@ -1,0 +1,745 @@
+"""`verify`: does every exported artifact still compute what the trained checkpoint computes? Made for CI.
+
+For a checkpoint and an export folder (its manifest.json), checked in this order:
+
+* **checkpoint**: the checkpoint's sha256 (and config) equal the manifest's `source_checkpoint`;
+* per artifact of the manifest, each run in its own runtime (`export.runners.load_runner`):
+  1. **file**: the file exists and its sha256 equals the manifest's (a file changed after export fails);
+  2. **tensors**: velocities on a fixed, seeded input set against the checkpoint's model in eval mode, in
+     float32 (what is judged) and float64 (reported, to tell export error from float32 rounding). The
+     set: windows of real sequences (seeded sample plus the windows holding each channel's extremes) and
+     edge cases (zeros, accelerometer saturated at +-16 g, gyro at +-2000 deg/s, step changes). Real
+     windows are judged by max |dv| <= tol (fp32 1e-4, fp16 1e-2, int8 the manifest's bound); edge cases,
+     whose outputs can be large, by |dv| <= tol * (1 + |v_ref|) for fp32/fp16, int8 edge cases are
+     reported only (saturated inputs are clipped by int8 quantization by design). Any non-finite output fails;
+  3. **trajectories**: RoNIN reconstruction (`evaluate.evaluate_sequences`) on a few minutes of
+     sequences; ATE, RTE, PDE beside the reference's; the mean-ATE change in percent must stay within
+     the artifact's bound (fp32 0.1 %, fp16 1 %, both ways; int8 the manifest's `ate_change_pct`,
+     an increase only). See docs/ci.md for the reasoning behind the numbers;
+* **budget**: params, FLOPs and peak memory of the deploy model (reparameterized checkpoint) against
+  models/<arch>/budget.toml.
+
+Artifacts the manifest lists as failed fail here too; skipped ones are reported as skipped.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from ._version import __version__
+
+MANIFEST_NAME = "manifest.json"
+GRAVITY = 9.80665
+ACCEL_FULL_SCALE = 16 * GRAVITY  # +-16 g, m/s^2 (156.9)
+GYRO_FULL_SCALE = float(np.deg2rad(2000.0))  # +-2000 deg/s, rad/s (34.9)
+
+# Tensor tolerances (max |dv|, m/s) by precision; int8's comes from the manifest (the export measured it).
+TENSOR_TOLERANCE = {"fp32": 1e-4, "fp16": 1e-2}
+# Mean-ATE change bounds (percent) by precision; int8's default when the manifest has none.
+ATE_CHANGE_PCT = {"fp32": 0.1, "fp16": 1.0, "int8": 5.0}
+REL_FLOOR = 1e-3  # m/s: relative errors are |dv| / max(|v_ref|, REL_FLOOR), per component (as the manifest's)
+PRECISIONS = ("fp32", "fp16", "int8")
+
+_STEP_FRAMES = 10
+_CANDIDATE_STEP = 50  # window spacing when picking the tensor-check windows
+
+
+class VerifyInputError(Exception):
+    """Input that cannot be verified at all (missing/invalid manifest, no data): exit code 2."""
+
+
+# ----------------------------------------------------------------------------------------- results
+@dataclass
+class Check:
+    """One check of one thing: status is "passed", "failed" or "skipped"."""
+
+    name: str
+    status: str
+    message: str
+    details: dict[str, Any] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def passed(self) -> bool:
+        return self.status != "failed"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "status": self.status, "message": self.message, "details": _plain(self.details),
+                "seconds": round(self.seconds, 3)}
+
+
+@dataclass
+class ArtifactResult:
+    """The checks of one manifest artifact (file, tensors, trajectories; or `export` when it never was made)."""
+
+    name: str
+    format: str
+    precision: str
+    runtime: str
+    path: str
+    size_bytes: int | None
+    checks: list[Check] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    @property
+    def status(self) -> str:
+        if not self.passed:
+            return "failed"
+        return "skipped" if self.checks and all(c.status == "skipped" for c in self.checks) else "passed"
+
+    def check(self, name: str) -> Check | None:
+        return next((c for c in self.checks if c.name == name), None)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "format": self.format, "precision": self.precision, "runtime": self.runtime,
+                "path": self.path, "size_bytes": self.size_bytes, "status": self.status, "passed": self.passed,
+                "checks": [c.to_dict() for c in self.checks]}
+
+
+@dataclass
+class BudgetResult:
+    arch: str
+    budget_file: str
+    deploy_profile: dict[str, Any]
+    checks: dict[str, dict[str, Any]]  # metric -> {value, limit, ratio, ok}
+
+    @property
+    def passed(self) -> bool:
+        return all(c["ok"] for c in self.checks.values())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"arch": self.arch, "budget_file": self.budget_file, "passed": self.passed,
+                "deploy_profile": _plain(self.deploy_profile), "checks": _plain(self.checks)}
+
+
+@dataclass
+class VerifyReport:
+    """Everything `verify` found. `.passed` is the verdict; render with to_dict/to_junit/to_markdown/format_table."""
+
+    checkpoint: dict[str, Any]
+    artifact_dir: str
+    manifest: dict[str, Any]
+    source: Check
+    reference: dict[str, Any]
+    inputs: dict[str, Any]
+    artifacts: list[ArtifactResult]
+    budget: BudgetResult | None
+    seconds: float = 0.0
+    tinyio_export_version: str = __version__
+
+    @property
+    def passed(self) -> bool:
+        return self.source.passed and all(a.passed for a in self.artifacts) and (self.budget is None or self.budget.passed)
+
+    def failures(self) -> list[str]:
+        """One line per failed check: 'where: what'."""
+        lines = [f"checkpoint: {self.source.message}"] if not self.source.passed else []
+        for art in self.artifacts:
+            lines += [f"{art.name} {c.name}: {c.message}" for c in art.checks if c.status == "failed"]
+        if self.budget is not None:
+            for metric, c in self.budget.checks.items():
+                if not c["ok"]:
+                    lines.append(f"budget {metric}: {_fmt_metric(metric, c['value'])} > limit {_fmt_metric(metric, c['limit'])}")
+        return lines
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "passed": self.passed, "tinyio_export_version": self.tinyio_export_version,
+            "checkpoint": _plain(self.checkpoint), "artifact_dir": self.artifact_dir, "manifest": _plain(self.manifest),
+            "source": self.source.to_dict(), "reference": _plain(self.reference), "inputs": _plain(self.inputs),
+            "artifacts": [a.to_dict() for a in self.artifacts],
+            "budget": self.budget.to_dict() if self.budget is not None else None,
+            "failures": self.failures(), "seconds": round(self.seconds, 3),
+        }
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+    def to_junit(self, path: str | os.PathLike | None = None) -> str:
+        """JUnit XML (one testcase per artifact per check, plus checkpoint and budget); written to `path` if given."""
+        from .verify_report import junit_xml
+
+        text = junit_xml(self)
+        if path is not None:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(text, encoding="utf-8")
+        return text
+
+    def to_markdown(self) -> str:
+        from .verify_report import markdown
+
+        return markdown(self)
+
+    def format_table(self) -> str:
+        from .verify_report import terminal
+
+        return terminal(self)
+
+
+def _fmt_metric(metric: str, value: float) -> str:
+    return f"{value:.3f} MB" if metric == "peak_memory_mb" else f"{int(value):,}"
+
+
+def _plain(obj: Any) -> Any:
+    """JSON-safe copy (numpy scalars/arrays, paths, non-finite floats as strings)."""
+    if isinstance(obj, Mapping):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        return _plain(obj.item())
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+# ---------------------------------------------------------------------------------------- manifest
+def read_manifest(artifact_dir: str | os.PathLike) -> dict[str, Any]:
+    """The manifest of an export folder, validated (VerifyInputError naming the problem)."""
+    directory = Path(artifact_dir)
+    if not directory.is_dir():
+        raise VerifyInputError(f"{directory}: no such artifact directory")
+    path = directory / MANIFEST_NAME
+    if not path.is_file():
+        raise VerifyInputError(f"{path}: no manifest (is {directory} the output folder of `tinyio-export export`?)")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise VerifyInputError(f"{path}: not valid JSON ({exc})") from None
+    problems = _manifest_problems(manifest, directory)
+    if problems:
+        raise VerifyInputError(f"{path}: invalid manifest: {'; '.join(problems)}")
+    return manifest
+
+
+def _manifest_problems(m: Any, directory: Path) -> list[str]:
+    if not isinstance(m, dict):
+        return ["not a JSON object"]
+    problems = []
+    if m.get("schema") != 1:
+        problems.append(f"schema is {m.get('schema')!r}, expected 1")
+    src = m.get("source_checkpoint")
+    if not isinstance(src, dict) or not isinstance(src.get("sha256"), str):
+        problems.append("source_checkpoint.sha256 missing")
+    arts = m.get("artifacts")
+    if not isinstance(arts, list):
+        return problems + ["artifacts is not a list"]
+    root = directory.resolve()
+    for i, a in enumerate(arts):
+        label = f"artifacts[{i}]"
+        if not isinstance(a, dict):
+            problems.append(f"{label} is not an object")
+            continue
+        label = f"artifact {a.get('name', i)!r}"
+        for key in ("name", "format", "path", "runtime", "precision", "sha256"):
+            if not isinstance(a.get(key), str) or not a.get(key):
+                problems.append(f"{label}: {key} missing")
+        if a.get("precision") not in (None, *PRECISIONS) and isinstance(a.get("precision"), str):
+            problems.append(f"{label}: unknown precision {a['precision']!r}")
+        if isinstance(a.get("path"), str) and root not in (root / a["path"]).resolve().parents:
+            problems.append(f"{label}: path {a['path']!r} leaves the artifact directory")
+        if a.get("precision") == "int8":
+            tol = a.get("tolerance")
+            if not isinstance(tol, dict) or not isinstance(tol.get("max_abs"), (int, float)):
+                problems.append(f"{label}: int8 artifact without tolerance.max_abs")
+    for key in ("skipped", "failed"):
+        if not isinstance(m.get(key, []), list):
+            problems.append(f"{key} is not a list")
+    return problems
+
+
+# ------------------------------------------------------------------------------------------ inputs
+def edge_case_windows(window: int = 200, in_channels: int = 6) -> tuple[list[str], np.ndarray]:
+    """Named edge-case windows (channels: gyro xyz rad/s, accel xyz m/s^2), float32 (E, 6, window)."""
+    if in_channels != 6:
+        return [], np.zeros((0, in_channels, window), np.float32)
+    g, a = GYRO_FULL_SCALE, ACCEL_FULL_SCALE
+    half = window // 2
+    rest = np.array([0, 0, 0, 0, 0, GRAVITY])
+    cases: list[tuple[str, np.ndarray]] = []
+
+    def const(values: Sequence[float]) -> np.ndarray:
+        return np.repeat(np.asarray(values, np.float64)[:, None], window, axis=1)
+
+    def step(before: Sequence[float], after: Sequence[float]) -> np.ndarray:
+        w = const(before)
+        w[:, half:] = np.asarray(after, np.float64)[:, None]
+        return w
+
+    cases.append(("zeros", const([0] * 6)))
+    cases.append(("accel +16 g", const([0, 0, 0, a, a, a])))
+    cases.append(("accel -16 g", const([0, 0, 0, -a, -a, -a])))
+    cases.append(("gyro +2000 dps", const([g, g, g, 0, 0, GRAVITY])))
+    cases.append(("gyro -2000 dps", const([-g, -g, -g, 0, 0, GRAVITY])))
+    cases.append(("all saturated, mixed signs", const([g, -g, g, -a, a, -a])))
+    cases.append(("step: rest -> walking turn", step(rest, [0, 0, np.pi, 3.0, 1.0, GRAVITY + 2.0])))
+    cases.append(("step: accel -16 g -> +16 g", step([0, 0, 0, -a, -a, -a], [0, 0, 0, a, a, a])))
+    names = [n for n, _ in cases]
+    return names, np.stack([w for _, w in cases]).astype(np.float32)
+
+
+def select_windows(sequences: Sequence[Any], window: int, count: int, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
+    """A fixed set of real windows: those holding each channel's min and max, plus a seeded sample."""
+    from tinyio_runtime.ronin import make_windows
+
+    parts = [make_windows(seq, window, _CANDIDATE_STEP)[0] for seq in sequences]
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        raise VerifyInputError(f"no sequence is longer than one window ({window} frames)")
+    pool = np.concatenate(parts)
+    extremes = sorted({int(i) for i in np.argmax(pool.max(axis=2), axis=0)} | {int(i) for i in np.argmin(pool.min(axis=2), axis=0)})
+    rest = np.setdiff1d(np.arange(len(pool)), extremes)
+    rng = np.random.default_rng(seed)
+    sample = rng.choice(rest, size=min(max(count - len(extremes), 0), len(rest)), replace=False) if len(rest) else rest
+    chosen = np.array(sorted(set(extremes) | {int(i) for i in sample}), dtype=np.int64)
+    x = np.ascontiguousarray(pool[chosen], dtype=np.float32)
+    info = {
+        "windows": int(len(x)), "seed": seed, "candidate_step_frames": _CANDIDATE_STEP, "candidates": int(len(pool)),
+        "channel_min": x.min(axis=(0, 2)).round(4).tolist(), "channel_max": x.max(axis=(0, 2)).round(4).tolist(),
+        "description": f"{len(extremes)} windows holding each channel's min/max plus a sample (seed {seed}) "
+                       f"of the windows every {_CANDIDATE_STEP} frames of {len(sequences)} sequences",
+    }
+    return x, info
+
+
+def crop_sequences(sequences: Sequence[Any], seconds: float, window: int) -> list[Any]:
+    """About `seconds` of data in all: up to seconds/45 sequences, evenly spread, each cropped to an equal share."""
+    usable = [s for s in sequences if s.n_frames > window + 2 * _STEP_FRAMES]
+    if not usable or seconds <= 0:
+        return []
+    n = max(1, min(len(usable), int(seconds // 45) or 1))
+    picks = [usable[i] for i in sorted({int(round(v)) for v in np.linspace(0, len(usable) - 1, n)})]
+    share = seconds / len(picks)
+    out = []
+    for seq in picks:
+        rate = (seq.n_frames - 1) / max(seq.duration, 1e-9)
+        frames = max(window + 2 * _STEP_FRAMES + 1, int(round(share * rate)))
+        out.append(_crop(seq, frames) if frames < seq.n_frames else seq)
+    return out
+
+
+def _crop(seq: Any, frames: int) -> Any:
+    changes = {}
+    for f in dataclasses.fields(seq):
+        value = getattr(seq, f.name)
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and len(value) == seq.n_frames:
+            changes[f.name] = value[:frames].copy()
+    return dataclasses.replace(seq, **changes)
+
+
+def _load_sequences(data: Any) -> tuple[list[Any], str]:
+    from tinyio_runtime.ronin import SequenceFormatError, load_sequences
+
+    if data is None:
+        from .data.bundled import bundled_sequences_dir
+
+        data = bundled_sequences_dir("heldout")
+    if isinstance(data, (str, os.PathLike)):
+        try:
+            return load_sequences(data), str(data)
+        except (SequenceFormatError, FileNotFoundError) as exc:
+            raise VerifyInputError(str(exc)) from None
+    seqs = list(data)
+    if not seqs:
+        raise VerifyInputError("no sequences given")
+    return seqs, f"{len(seqs)} sequences given in memory"
+
+
+# ----------------------------------------------------------------------------------------- helpers
+def _torch_run(model: Any, x: np.ndarray, dtype: Any, batch: int = 256) -> np.ndarray:
+    import torch
+
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(x), batch):
+            out.append(model(torch.from_numpy(x[i:i + batch]).to(dtype)).double().numpy())
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _errors(y: np.ndarray, ref: np.ndarray) -> dict[str, float]:
+    d = np.abs(np.asarray(y, np.float64) - ref)
+    rel = d / np.maximum(np.abs(ref), REL_FLOOR)
+    scaled = d / (1.0 + np.abs(ref))
+    return {"max_abs": float(d.max()) if d.size else 0.0, "mean_abs": float(d.mean()) if d.size else 0.0,
+            "max_rel": float(rel.max()) if rel.size else 0.0, "max_scaled": float(scaled.max()) if scaled.size else 0.0}
+
+
+def _timed(fn: Callable[[], Check]) -> Check:
+    start = time.perf_counter()
+    check = fn()
+    check.seconds = time.perf_counter() - start
+    return check
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {lines[0][:300]}" if lines else type(exc).__name__
+
+
+class _Recorder:
+    """A predictor wrapper that keeps what it returned (to compare per-window velocities afterwards)."""
+
+    def __init__(self, predict: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.predict, self.outputs = predict, []
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        y = np.asarray(self.predict(x), dtype=np.float64)
+        self.outputs.append(y)
+        return y
+
+    def all(self) -> np.ndarray:
+        return np.concatenate(self.outputs) if self.outputs else np.zeros((0, 2))
+
+
+# ------------------------------------------------------------------------------------------ checks
+def _source_check(ckpt: Any, manifest: Mapping[str, Any]) -> Check:
+    from .nets import config_to_dict
+
+    src = manifest["source_checkpoint"]
+    problems = []
+    if src.get("sha256") != ckpt.sha256:
+        problems.append(f"artifacts were exported from another checkpoint (checkpoint sha256 {ckpt.sha256[:12]}…, "
+                        f"manifest source_checkpoint.sha256 {str(src.get('sha256'))[:12]}…, {src.get('path')})")
+    ours = config_to_dict(ckpt.config)
+    theirs = src.get("config")
+    if isinstance(theirs, dict):
+        diff = sorted(k for k in set(ours) | set(theirs) if _norm(ours.get(k)) != _norm(theirs.get(k)))
+        if diff:
+            shown = ", ".join(f"{k}: {ours.get(k)!r} here vs {theirs.get(k)!r} exported" for k in diff[:6])
+            problems.append(f"checkpoint of another config ({shown})")
+    details = {"checkpoint_sha256": ckpt.sha256, "manifest_sha256": src.get("sha256"), "manifest_path": src.get("path")}
+    if problems:
+        return Check("checkpoint", "failed", "; ".join(problems), details)
+    return Check("checkpoint", "passed", f"sha256 and config match the manifest ({ckpt.sha256[:12]}…)", details)
+
+
+def _norm(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _file_check(entry: Mapping[str, Any], directory: Path) -> Check:
+    from .checkpoint import file_sha256
+
+    path = directory / entry["path"]
+    if not path.is_file():
+        return Check("file", "failed", f"artifact file missing: {path}", {"path": str(path)})
+    sha = file_sha256(path)
+    size = path.stat().st_size
+    details = {"path": str(path), "sha256": sha, "manifest_sha256": entry["sha256"], "size_bytes": size,
+               "manifest_size_bytes": entry.get("size_bytes")}
+    if sha != entry["sha256"]:
+        return Check("file", "failed", f"file changed after export: sha256 {sha[:12]}… != manifest {entry['sha256'][:12]}… "
+                                       f"({path.name}, {size:,} bytes)", details)
+    return Check("file", "passed", f"sha256 matches the manifest ({sha[:12]}…)", details)
+
+
+def _tensor_tolerance(entry: Mapping[str, Any]) -> float:
+    precision = entry["precision"]
+    if precision == "int8":
+        return float(entry["tolerance"]["max_abs"])
+    return TENSOR_TOLERANCE[precision]
+
+
+def _ate_bound(entry: Mapping[str, Any]) -> float:
+    if entry["precision"] == "int8":
+        tol = entry.get("tolerance") or {}
+        return float(tol.get("ate_change_pct", ATE_CHANGE_PCT["int8"]))
+    return ATE_CHANGE_PCT[entry["precision"]]
+
+
+def _tensor_check(entry: Mapping[str, Any], runner: Callable, x_real: np.ndarray, x_edge: np.ndarray,
+                  edge_names: list[str], ref: Mapping[str, np.ndarray]) -> Check:
+    tol = _tensor_tolerance(entry)
+    precision = entry["precision"]
+    y_real = np.asarray(runner(x_real), np.float64)
+    y_edge = np.asarray(runner(x_edge), np.float64) if len(x_edge) else np.zeros((0, 2))
+    problems = []
+    for label, y, want in (("real", y_real, len(x_real)), ("edge", y_edge, len(x_edge))):
+        if y.shape != (want, 2):
+            return Check("tensors", "failed", f"output shape {y.shape} on the {label} windows, expected ({want}, 2)")
+    bad = [i for i in range(len(x_real)) if not np.isfinite(y_real[i]).all()]
+    bad_edge = [edge_names[i] for i in range(len(x_edge)) if not np.isfinite(y_edge[i]).all()]
+    if bad or bad_edge:
+        problems.append("non-finite output on " + ", ".join(
+            ([f"{len(bad)} real windows"] if bad else []) + [f"edge case {n!r}" for n in bad_edge]))
+    real32 = _errors(y_real, ref["real32"])
+    real64 = _errors(y_real, ref["real64"])
+    edge32 = _errors(y_edge, ref["edge32"])
+    edge64 = _errors(y_edge, ref["edge64"])
+    per_edge = []
+    for i, name in enumerate(edge_names):
+        e = _errors(y_edge[i:i + 1], ref["edge32"][i:i + 1])
+        per_edge.append({"case": name, "reference": ref["edge32"][i].round(6).tolist(), "output": y_edge[i].round(6).tolist(),
+                         "max_abs": e["max_abs"], "max_scaled": e["max_scaled"]})
+    if np.isfinite(y_real).all() and real32["max_abs"] > tol:
+        worst = int(np.argmax(np.abs(y_real - ref["real32"]).max(axis=1)))
+        problems.append(f"max |dv| {real32['max_abs']:.3g} m/s > tolerance {tol:g} ({precision}) on real windows "
+                        f"(worst window #{worst}: {y_real[worst].round(5).tolist()} vs reference "
+                        f"{ref['real32'][worst].round(5).tolist()}; vs float64 reference {real64['max_abs']:.3g})")
+    judge_edges = precision in ("fp32", "fp16")
+    if judge_edges and not bad_edge and edge32["max_scaled"] > tol:
+        worst = max(per_edge, key=lambda e: e["max_scaled"])
+        problems.append(f"edge case {worst['case']!r}: |dv| {worst['max_abs']:.3g} m/s > {tol:g}*(1+|v_ref|) "
+                        f"(output {worst['output']} vs reference {worst['reference']})")
+    details = {
+        "precision": precision, "tolerance_max_abs": tol,
+        "edge_rule": ("|dv| <= tol*(1+|v_ref|)" if judge_edges else "reported only (int8 clips out-of-calibration inputs)"),
+        "real_vs_fp32": real32, "real_vs_fp64": real64, "edge_vs_fp32": edge32, "edge_vs_fp64": edge64,
+        "edge_cases": per_edge, "windows": int(len(x_real)), "edge_windows": int(len(x_edge)),
+    }
+    if problems:
+        return Check("tensors", "failed", "; ".join(problems), details)
+    edge_note = (f", edge cases {edge32['max_scaled']:.2g} scaled" if judge_edges
+                 else f", edge cases max |dv| {edge32['max_abs']:.3g} (reported only)")
+    return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:g} m/s (vs float64 "
+                                      f"{real64['max_abs']:.3g}){edge_note}", details)
+
+
+def _trajectory_check(entry: Mapping[str, Any], runner: Callable, sequences: Sequence[Any], ref: Mapping[str, Any],
+                      window: int) -> Check:
+    from .evaluate import evaluate_sequences
+
+    if not sequences:
+        return Check("trajectories", "skipped", "no sequence longer than a window")
+    recorder = _Recorder(runner)
+    result = evaluate_sequences(recorder, sequences, window, _STEP_FRAMES)
+    bound = _ate_bound(entry)
+    one_sided = entry["precision"] == "int8"
+    ref_mean = ref["mean"]
+    change = {k: _change_pct(result["mean"][k], ref_mean[k]) for k in ("ate", "rte", "pde")}
+    per_seq = []
+    for mine, theirs in zip(result["sequences"], ref["sequences"]):
+        per_seq.append({"sequence": mine["sequence"], "frames": mine["frames"],
+                        **{k: mine[k] for k in ("ate", "rte", "pde")},
+                        **{f"ref_{k}": theirs[k] for k in ("ate", "rte", "pde")},
+                        "ate_change_pct": _change_pct(mine["ate"], theirs["ate"])})
+    velocity = _errors(recorder.all(), ref["velocities"]) if len(recorder.all()) == len(ref["velocities"]) else {}
+    details = {"mean": result["mean"], "reference_mean": ref_mean, "change_pct": change, "ate_change_pct": change["ate"],
+               "bound_pct": bound, "rule": "increase only" if one_sided else "either way", "sequences": per_seq,
+               "velocity_vs_fp32": velocity, "windows": int(len(recorder.all()))}
+    ate_change = change["ate"]
+    exceeded = (ate_change > bound) if one_sided else (abs(ate_change) > bound)
+    if not np.isfinite(ate_change) or exceeded:
+        rule = f"> +{bound:g} %" if one_sided else f"beyond ±{bound:g} %"
+        return Check("trajectories", "failed",
+                     f"mean ATE {result['mean']['ate']:.4f} m vs reference {ref_mean['ate']:.4f} m: change "
+                     f"{ate_change:+.3f} % {rule} ({entry['precision']})", details)
+    return Check("trajectories", "passed", f"ATE {result['mean']['ate']:.4f} m, change {round(ate_change, 3) + 0.0:+.3f} % "
+                                           f"(bound {'+' if one_sided else '±'}{bound:g} %)", details)
+
+
+def _change_pct(value: float, reference: float) -> float:
+    if not np.isfinite(value):
+        return float("inf")
+    if reference == 0:
+        return 0.0 if value == 0 else float("inf")
+    return 100.0 * (value - reference) / reference
+
+
+def _budget(ckpt: Any, budget: Any) -> BudgetResult:
+    from .budget import check_budget, load_budget
+    from .profile import profile_model
+    from .reparam import reparameterize
+
+    deploy = ckpt.model if ckpt.form == "deploy" else reparameterize(ckpt.model)
+    profile = profile_model(deploy).as_dict()
+    b = load_budget(budget, arch=ckpt.config.arch)
+    return BudgetResult(arch=ckpt.config.arch, budget_file=str(b.path), deploy_profile=profile,
+                        checks=check_budget(profile, b))
+
+
+# --------------------------------------------------------------------------------------------- API
+def verify(
+    ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any = None, budget: Any = None,
+    windows: int = 256, seed: int = 0, trajectory_seconds: float = 180.0, names: Iterable[str] | None = None,
+    threads: int | None = 1, progress: bool = False,
+) -> VerifyReport:
+    """Check every artifact of `artifact_dir` (its manifest.json) against the checkpoint `ckpt`.
+
+    `ckpt`: a checkpoint path or a loaded `Checkpoint`. `data`: a folder of RoNIN-layout sequences or a
+    list of loaded sequences (default: the bundled synthetic held-out split). `budget`: a budget TOML
+    (default: models/<arch>/budget.toml), or False to skip the budget check. `windows`: real windows in
+    the tensor check; `trajectory_seconds`: data per artifact for the trajectory check; `names`: only these
+    artifacts; `threads`: torch threads meanwhile (1, the fastest on a shared CPU; None leaves torch's
+    setting; ONNX Runtime sessions use one thread). Raises CheckpointError / BudgetError /
+    VerifyInputError for unusable input; check failures are in the report (`.passed`, `.failures()`).
+    """
+    import torch
+
+    previous_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    try:
+        return _verify(ckpt, artifact_dir, data=data, budget=budget, windows=windows, seed=seed,
+                       trajectory_seconds=trajectory_seconds, names=names, progress=progress)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: Any, windows: int, seed: int,
+            trajectory_seconds: float, names: Iterable[str] | None, progress: bool) -> VerifyReport:
+    from .checkpoint import Checkpoint, load_checkpoint
+    from .console import step
+    from .export.runners import load_runner
+
+    import torch
+
+    start = time.perf_counter()
+    quiet = not progress
+    directory = Path(artifact_dir)
+    manifest = read_manifest(directory)
+    if not isinstance(ckpt, Checkpoint):
+        ckpt = load_checkpoint(ckpt)
+    model = ckpt.model.eval()
+    config = model.config
+    window = int(config.window)
+    source = _source_check(ckpt, manifest)
+
+    with step("reading data and picking inputs", quiet) as note:
+        sequences, data_label = _load_sequences(data)
+        x_real, inputs = select_windows(sequences, window, windows, seed)
+        edge_names, x_edge = edge_case_windows(window, config.in_channels)
+        traj_seqs = crop_sequences(sequences, trajectory_seconds, window)
+        inputs.update({"data": data_label, "edge_cases": edge_names,
+                       "trajectory_sequences": [{"sequence": s.name, "frames": int(s.n_frames),
+                                                 "seconds": round(float(s.duration), 2)} for s in traj_seqs],
+                       "trajectory_seconds": round(sum(float(s.duration) for s in traj_seqs), 2)})
+        note["detail"] = f"{len(x_real)} windows + {len(x_edge)} edge cases, {inputs['trajectory_seconds']:.0f} s of trajectories"
+
+    with step("reference (checkpoint model, float32 and float64)", quiet) as note:
+        model64 = copy.deepcopy(model).double().eval()
+        ref = {"real32": _torch_run(model, x_real, torch.float32), "real64": _torch_run(model64, x_real, torch.float64),
+               "edge32": _torch_run(model, x_edge, torch.float32), "edge64": _torch_run(model64, x_edge, torch.float64)}
+        del model64
+        from .evaluate import evaluate_sequences, torch_predictor
+
+        recorder = _Recorder(torch_predictor(model))
+        ref_traj = evaluate_sequences(recorder, traj_seqs, window, _STEP_FRAMES) if traj_seqs else {"mean": {}, "sequences": []}
+        ref_traj["velocities"] = recorder.all()
+        reference = {
+            "model": f"{ckpt.form}-form checkpoint model, eval mode, torch {torch.__version__}",
+            "fp32_vs_fp64_real": _errors(ref["real32"], ref["real64"]),
+            "fp32_vs_fp64_edge": _errors(ref["edge32"], ref["edge64"]),
+            "trajectory": {"mean": ref_traj["mean"], "sequences": ref_traj["sequences"]},
+        }
+        note["detail"] = f"float32 vs float64 max |dv| {reference['fp32_vs_fp64_real']['max_abs']:.2g} m/s"
+
+    wanted = set(names) if names is not None else None
+    results: list[ArtifactResult] = []
+    for entry in manifest["artifacts"]:
+        if wanted is not None and entry["name"] not in wanted:
+            continue
+        with step(f"{entry['name']} ({entry['format']}, {entry['precision']}, {entry['runtime']})", quiet) as note:
+            res = ArtifactResult(name=entry["name"], format=entry["format"], precision=entry["precision"],
+                                 runtime=entry["runtime"], path=entry["path"], size_bytes=entry.get("size_bytes"))
+            res.checks.append(_timed(lambda: _file_check(entry, directory)))
+            file_check = res.checks[-1]
+            if file_check.details.get("size_bytes") is not None:
+                res.size_bytes = file_check.details["size_bytes"]
+            runner = None
+            if (directory / entry["path"]).is_file():
+                try:
+                    runner = load_runner(entry, directory)
+                except Exception as exc:  # a corrupt file, a runtime that cannot load it
+                    res.checks.append(Check("tensors", "failed", f"cannot load in {entry['runtime']}: {_first_line(exc)}"))
+            else:
+                res.checks.append(Check("tensors", "skipped", "not run: artifact file missing"))
+            if runner is not None:
+                res.checks.append(_timed(lambda: _guarded("tensors", lambda: _tensor_check(
+                    entry, runner, x_real, x_edge, edge_names, ref))))
+                res.checks.append(_timed(lambda: _guarded("trajectories", lambda: _trajectory_check(
+                    entry, runner, traj_seqs, ref_traj, window))))
+            else:
+                res.checks.append(Check("trajectories", "skipped", "not run: artifact could not be loaded"))
+            note["detail"] = "ok" if res.passed else "FAILED: " + "; ".join(c.name for c in res.checks if c.status == "failed")
+        results.append(res)
+
+    for item in manifest.get("failed", []) or []:
+        if wanted is None or item.get("name") in wanted:
+            results.append(ArtifactResult(name=str(item.get("name")), format=str(item.get("format", "-")), precision="-",
+                                          runtime="-", path="-", size_bytes=None,
+                                          checks=[Check("export", "failed", f"export failed: {item.get('error', '?')}")]))
+    for item in manifest.get("skipped", []) or []:
+        if wanted is None or item.get("name") in wanted:
+            results.append(ArtifactResult(name=str(item.get("name")), format=str(item.get("format", "-")), precision="-",
+                                          runtime="-", path="-", size_bytes=None,
+                                          checks=[Check("export", "skipped", f"not exported: {item.get('reason', '?')}")]))
+
+    budget_result = None
+    if budget is not False:
+        with step("budget (deploy model)", quiet):
+            budget_result = _budget(ckpt, budget)
+
+    return VerifyReport(
+        checkpoint={"path": str(ckpt.path), "sha256": ckpt.sha256, "form": ckpt.form, "arch": config.arch},
+        artifact_dir=str(directory),
+        manifest={k: manifest.get(k) for k in ("schema", "tinyio_export_version", "created_utc", "torch", "onnxruntime",
+                                               "reference_inputs")},
+        source=source, reference=reference, inputs=inputs, artifacts=results, budget=budget_result,
+        seconds=time.perf_counter() - start,
+    )
+
+
+def _guarded(name: str, fn: Callable[[], Check]) -> Check:
+    try:
+        return fn()
+    except Exception as exc:  # the runtime raised on our inputs: that is a failed check, not a crash
+        return Check(name, "failed", f"runtime error: {_first_line(exc)}")
+
+
+# --------------------------------------------------------------------------------------------- CLI
+def _cmd_verify(args: Any) -> int:
+    from .cli import EXIT_CHECK_FAILED, EXIT_OK, UsageError
+
+    try:
+        report = verify(args.checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
+                        windows=args.windows, trajectory_seconds=args.seconds, threads=args.threads,
+                        progress=not args.json)
+    except VerifyInputError as exc:
+        raise UsageError(str(exc)) from None
+    if args.junit:
+        report.to_junit(args.junit)
+    if args.report:
+        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.report).write_text(report.to_markdown(), encoding="utf-8")
+    if args.json:
+        print(report.to_json())
+    else:
+        print(report.format_table())
+    return EXIT_OK if report.passed else EXIT_CHECK_FAILED
+
+
+def register(subparsers: Any) -> None:
+    """Add the `verify` subcommand to the `tinyio-export` parser."""
+    p = subparsers.add_parser(
+        "verify", help="parity (tensors, trajectories), file hashes and budget of every exported artifact",
+        description="Run every artifact of an export folder in its own runtime and compare it with the checkpoint: "
+                    "sha256 against the manifest, velocities on real windows and edge cases (float32 and float64 "
+                    "references), ATE/RTE/PDE of reconstructed trajectories, and the deploy model's budget. "
+                    "Exit 0 all passed, 1 a check failed, 2 unusable input.")
+    p.add_argument("checkpoint", help="the checkpoint the artifacts were exported from (.pt/.pth)")
+    p.add_argument("artifact_dir", help="the export folder (holds manifest.json)")
+    p.add_argument("--data", help="RoNIN-layout sequences (default: the bundled synthetic held-out sequences)")
+    p.add_argument("--budget", help="budget TOML (default: models/<arch>/budget.toml)")
+    p.add_argument("--windows", type=int, default=256, help="real windows in the tensor check (default 256)")
+    p.add_argument("--seconds", type=float, default=180.0, help="seconds of data per artifact in the trajectory check")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a shared 2-core CPU)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--junit", metavar="FILE", help="write a JUnit XML file (for CI test reporters)")
+    p.add_argument("--report", metavar="FILE.md", help="write a Markdown report")
+    p.set_defaults(func=_cmd_verify)
