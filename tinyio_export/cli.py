@@ -186,7 +186,7 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
 
     formats = [f for part in args.formats for f in part.split(",") if f] if args.formats else None
     result = deploy(args.checkpoint, args.out, data=args.data, calib=args.calib, formats=formats, force=args.force,
-                    replay_seconds=args.replay_seconds)
+                    replay_seconds=args.replay_seconds, check_seconds=args.check_seconds)
     if args.json:
         _dump_json({k: v for k, v in result.items()})
     else:
@@ -279,7 +279,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="held-out RoNIN-layout sequences (default: the bundled synthetic held-out split)")
     p.add_argument("--calib", help="int8 calibration sequences (default: the bundled calibration split)")
     p.add_argument("--formats", nargs="+", help="formats to export (default: all installed)")
-    p.add_argument("--replay-seconds", type=float, default=60.0, help="seconds of each held-out sequence to stream")
+    p.add_argument("--replay-seconds", type=float, default=20.0, help="seconds of each held-out sequence to stream")
+    p.add_argument("--check-seconds", type=float, default=60.0,
+                   help="seconds of each held-out sequence for the int8 criterion, verify and the plots")
     p.add_argument("--force", action="store_true", help="replace an existing --out")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_deploy)
