@@ -164,6 +164,8 @@ def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
     """Params, thop-style FLOPs, MACs, parameter bytes and the activation peak of a ModelProto at `batch`."""
     from onnx import numpy_helper
 
+    from .export.onnx import CHANNEL_MEAN_PREFIX
+
     graph = _Graph(_at_batch(model, batch))
     flops = macs = 0
     params: dict[str, int] = {}
@@ -180,6 +182,8 @@ def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
                 continue
             m = ref * int(np.prod(w[1:]))
             macs, flops = macs + m, flops + m
+        elif op == "MatMul" and node.name.startswith(CHANNEL_MEAN_PREFIX):
+            continue  # DPAA's channel mean written as a MatMul (export.onnx): a reduction, 0 as in torch
         elif op in ("Gemm", "MatMul"):
             a = graph.shape(node.input[0])
             if a is None or out is None:
@@ -210,7 +214,8 @@ def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
                 if init is not None and int(np.prod(init.dims) if init.dims else 1) == 1 \
                         and numpy_helper.to_array(init).dtype.kind in "fiu" and _is_float_value(graph, name):
                     scalar_uses += 1
-    param_bytes = sum(len(numpy_helper.to_array(i).tobytes()) for i in graph.model.graph.initializer)
+    param_bytes = sum(len(numpy_helper.to_array(i).tobytes()) for i in graph.model.graph.initializer
+                      if not i.name.startswith(CHANNEL_MEAN_PREFIX))  # a constant of the mean, not a weight
     act = _activation_peak(graph)
     return {"params": sum(params.values()) + scalar_uses, "flops": int(flops), "macs": int(macs),
             "param_bytes": int(param_bytes), "activation_peak_bytes": int(act),

@@ -153,6 +153,15 @@ def pre_process(float_path: Path, out_path: Path) -> Path:
     return out_path
 
 
+def _channel_mean_nodes(path: Path) -> list[str]:
+    """DPAA's channel means (MatMuls with a constant 1/C row, see export.onnx): kept float, as ReduceMean was."""
+    import onnx
+
+    from .export.onnx import CHANNEL_MEAN_PREFIX
+
+    return [n.name for n in onnx.load(str(path)).graph.node if n.name.startswith(CHANNEL_MEAN_PREFIX)]
+
+
 def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activation_type: str, method: str,
                  nodes_to_exclude: Sequence[str] = (), cache_dir: Path | None = None, batch_size: int = 16) -> Path:
     """One QDQ static quantization: per-channel QInt8 weights, `activation_type` activations, `method` calibration.
@@ -168,7 +177,8 @@ def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activat
             str(pre_path), str(out_path), calibration_data_reader=WindowReader(windows, batch_size),
             quant_format=QuantFormat.QDQ, per_channel=True, reduce_range=False,
             activation_type=QuantType[activation_type], weight_type=QuantType.QInt8,
-            calibrate_method=CalibrationMethod[method], nodes_to_exclude=list(nodes_to_exclude) or None,
+            calibrate_method=CalibrationMethod[method],
+            nodes_to_exclude=[*nodes_to_exclude, *_channel_mean_nodes(pre_path)] or None,
             calibration_cache_path=cache,
         )
     return out_path

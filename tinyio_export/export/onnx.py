@@ -260,6 +260,54 @@ def finish_onnx(proto: Any, path: Path, metadata: Mapping[str, str], *, opset: i
     return {"opset": opset, "nodes": len(proto.graph.node)}
 
 
+CHANNEL_MEAN_PREFIX = "channel_mean_matmul"
+
+
+def channel_means_as_matmul(proto: Any) -> int:
+    """Rewrite each ReduceMean over axis 1 (keepdims) of a [B, C, L] tensor as MatMul(ones(1, C) / C, x).
+
+    ONNX Runtime's CPU ReduceMean over the channel axis sums in another order at batch 1 than at batch N
+    (1 ulp on ~10 % of DPAA's outputs), so a phone's stream (batch 1) and the offline path (one batch)
+    drift apart by ~1e-8 m; a MatMul with a constant row gives the same bits at every batch size. The nodes
+    are named `channel_mean_matmul_*`: the profiler counts them as the mean they are, int8 keeps them float.
+    Returns the number of nodes rewritten.
+    """
+    import onnx
+    from onnx import helper, numpy_helper
+
+    inferred = onnx.shape_inference.infer_shapes(proto)
+    shapes = {}
+    for vi in (*inferred.graph.value_info, *inferred.graph.input, *inferred.graph.output):
+        dims = vi.type.tensor_type.shape.dim
+        shapes[vi.name] = [d.dim_value if d.HasField("dim_value") else None for d in dims]
+    consts = {i.name: numpy_helper.to_array(i) for i in proto.graph.initializer}
+    nodes, count = [], 0
+    for node in proto.graph.node:
+        shape = shapes.get(node.input[0]) if node.input else None
+        if node.op_type == "ReduceMean" and shape is not None and len(shape) == 3 and shape[1]:
+            attrs = {a.name: helper.get_attribute_value(a) for a in node.attribute}
+            axes = attrs.get("axes")
+            if axes is None and len(node.input) > 1 and node.input[1] in consts:
+                axes = consts[node.input[1]].tolist()
+            if list(np.atleast_1d(axes)) in ([1], [-2]) and attrs.get("keepdims", 1) == 1:
+                channels = int(shape[1])
+                weight = f"{CHANNEL_MEAN_PREFIX}_{count}_weight"
+                proto.graph.initializer.append(
+                    numpy_helper.from_array(np.full((1, channels), 1.0 / channels, np.float32), weight))
+                nodes.append(helper.make_node("MatMul", [weight, node.input[0]], list(node.output),
+                                              name=f"{CHANNEL_MEAN_PREFIX}_{count}"))
+                count += 1
+                continue
+        nodes.append(node)
+    del proto.graph.node[:]
+    proto.graph.node.extend(nodes)
+    used = {name for node in proto.graph.node for name in node.input}
+    kept = [i for i in proto.graph.initializer if i.name in used]
+    del proto.graph.initializer[:]
+    proto.graph.initializer.extend(kept)
+    return count
+
+
 def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
                 workdir: Path) -> dict[str, Any]:
     """The fp32 ONNX file of the deploy model with a dynamic batch; returns a report for the manifest."""
@@ -270,7 +318,8 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     rename_batch_dim(raw)
     simplified, simp = simplify(raw, probe, fixed_batch=None)
     rename_batch_dim(simplified)
+    rewritten = channel_means_as_matmul(simplified)
     check_io_contract(simplified, config.window, None, config.in_channels, config.out_dim)
     info = finish_onnx(simplified, path, metadata)
     return {**info, "exporter": f"torch.onnx.export(dynamo=True) torch {torch.__version__}",
-            "simplify": simp, "warnings": warnings_out}
+            "simplify": simp, "channel_means_as_matmul": rewritten, "warnings": warnings_out}
