@@ -64,14 +64,18 @@ def _entry(manifest, name):
 def test_every_format_is_written_and_listed(exported):
     root, ckpt, data, out, manifest = exported
     names = [a["name"] for a in manifest["artifacts"]]
-    assert names == ["onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16"], manifest["failed"]
-    assert manifest["failed"] == [] and exit_code(manifest) == 0
+    expected = ["onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16"]
     try:
         import executorch  # noqa: F401
+
+        expected.append("executorch")  # installed: the .pte is written and checked like the others
+        assert manifest["skipped"] == []
     except ImportError:
         assert manifest["skipped"] == [{"name": "executorch", "reason": manifest["skipped"][0]["reason"],
                                         "requested_explicitly": False}]
         assert "executorch is not installed" in manifest["skipped"][0]["reason"]
+    assert names == expected, manifest["failed"]
+    assert manifest["failed"] == [] and exit_code(manifest) == 0
     assert read_manifest(out) == json.loads(json.dumps(manifest))
     assert manifest["schema"] == 1 and manifest["source_checkpoint"]["sha256"] == load_checkpoint(ckpt).sha256
     assert manifest["source_checkpoint"]["form"] == "train" and manifest["source_checkpoint"]["config"] == config_to_dict(SMALL)

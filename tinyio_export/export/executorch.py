@@ -35,13 +35,20 @@ def executorch_version() -> str:
 
 
 def export_executorch(deploy: nn.Module, path: Path, probe: np.ndarray) -> dict[str, Any]:  # pragma: no cover - needs executorch
-    """torch.export -> to_edge_transform_and_lower(XnnpackPartitioner) -> to_executorch, written atomically."""
+    """torch.export -> to_edge_transform_and_lower(XnnpackPartitioner) -> to_executorch, written atomically.
+
+    Lowered from the Conv2d form (`mobile.to_mobile`, same input contract): executorch 1.5.1's XNNPACK
+    `Conv1dUnsqueezePass` fails on TinyIO's Conv1d graph, and XNNPACK runs 2-D convs natively anyway.
+    """
     version = executorch_version()
     from executorch.backends.xnnpack.partition.xnnpack_partitioner import XnnpackPartitioner
     from executorch.exir import to_edge_transform_and_lower
 
+    from .mobile import to_mobile
+
     example = (torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32)),)
-    exported = torch.export.export(deploy.eval(), example)
+    exported = torch.export.export(to_mobile(deploy).eval(), example)
     program = to_edge_transform_and_lower(exported, partitioner=[XnnpackPartitioner()]).to_executorch()
     atomic_write(path, lambda tmp: Path(tmp).write_bytes(program.buffer))
-    return {"exporter": f"executorch {version}", "delegate": "XnnpackPartitioner", "batch": 1}
+    return {"exporter": f"executorch {version}", "delegate": "XnnpackPartitioner", "batch": 1,
+            "lowered_from": "Conv2d form (export.mobile.to_mobile)"}
