@@ -20,16 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def median_ms(run, x, runs: int) -> float:
-    for _ in range(max(3, runs // 20)):
-        run(x)
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        run(x)
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+from tinyio_export.pipeline import median_latency_ms as median_ms
 
 
 def ort_runner(path: Path, threads: int):

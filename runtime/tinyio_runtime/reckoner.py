@@ -113,22 +113,12 @@ def _normalize_rotor(rotor) -> Optional[Tuple[float, float, float, float]]:
     return tuple(float(v) for v in r)
 
 
-def to_model_frame(rotor, gyro, accel, q) -> np.ndarray:
-    """Rotate device-frame ``gyro``, ``accel`` ``(n,3)`` by ``ori = rotor * q``
-    (``q`` unit ``(n,4)`` w,x,y,z; ``rotor`` a normalised 4-tuple or None for
-    identity).  Returns ``(n,6)`` float64 in the model's channel order.
+def _rotation_terms(ow, ox, oy, oz):
+    """The rotation matrix of a unit quaternion, row by row; scalars or arrays alike.
 
-    Same operation order as the per-sample path of :class:`DeadReckoner`.
+    One function for the per-sample and the array path, so both do the same float operations in the
+    same order (push and push_many agree bit for bit).
     """
-    qw, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    if rotor is not None:
-        rw, rx, ry, rz = rotor
-        ow = rw * qw - rx * qx - ry * qy - rz * qz
-        ox = rw * qx + rx * qw + ry * qz - rz * qy
-        oy = rw * qy - rx * qz + ry * qw + rz * qx
-        oz = rw * qz + rx * qy - ry * qx + rz * qw
-    else:
-        ow, ox, oy, oz = qw, qx, qy, qz
     xx = ox * ox
     yy = oy * oy
     zz = oz * oz
@@ -147,6 +137,26 @@ def to_model_frame(rotor, gyro, accel, q) -> np.ndarray:
     r20 = 2.0 * (xz - wy)
     r21 = 2.0 * (yz + wx)
     r22 = 1.0 - 2.0 * (xx + yy)
+    return r00, r01, r02, r10, r11, r12, r20, r21, r22
+
+
+def to_model_frame(rotor, gyro, accel, q) -> np.ndarray:
+    """Rotate device-frame ``gyro``, ``accel`` ``(n,3)`` by ``ori = rotor * q``
+    (``q`` unit ``(n,4)`` w,x,y,z; ``rotor`` a normalised 4-tuple or None for
+    identity).  Returns ``(n,6)`` float64 in the model's channel order.
+
+    Same operation order as the per-sample path of :class:`DeadReckoner`.
+    """
+    qw, qx, qy, qz = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    if rotor is not None:
+        rw, rx, ry, rz = rotor
+        ow = rw * qw - rx * qx - ry * qy - rz * qz
+        ox = rw * qx + rx * qw + ry * qz - rz * qy
+        oy = rw * qy - rx * qz + ry * qw + rz * qx
+        oz = rw * qz + rx * qy - ry * qx + rz * qw
+    else:
+        ow, ox, oy, oz = qw, qx, qy, qz
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation_terms(ow, ox, oy, oz)
     out = np.empty((q.shape[0], 6))
     for off, v in ((0, gyro), (3, accel)):
         vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
@@ -407,24 +417,7 @@ class DeadReckoner:
                                   rw * ox + rx * ow + ry * oz - rz * oy,
                                   rw * oy - rx * oz + ry * ow + rz * ox,
                                   rw * oz + rx * oy - ry * ox + rz * ow)
-            xx = ox * ox
-            yy = oy * oy
-            zz = oz * oz
-            xy = ox * oy
-            xz = ox * oz
-            yz = oy * oz
-            wx = ow * ox
-            wy = ow * oy
-            wz = ow * oz
-            r00 = 1.0 - 2.0 * (yy + zz)
-            r01 = 2.0 * (xy - wz)
-            r02 = 2.0 * (xz + wy)
-            r10 = 2.0 * (xy + wz)
-            r11 = 1.0 - 2.0 * (xx + zz)
-            r12 = 2.0 * (yz - wx)
-            r20 = 2.0 * (xz - wy)
-            r21 = 2.0 * (yz + wx)
-            r22 = 1.0 - 2.0 * (xx + yy)
+            r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation_terms(ow, ox, oy, oz)
             p = self._pos
             o = 6 * p
             mv[o] = r00 * gx + r01 * gy + r02 * gz

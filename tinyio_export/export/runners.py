@@ -46,14 +46,9 @@ def _chunked(call: Callable[[np.ndarray], np.ndarray], batch: int | None) -> Run
 
 
 def onnxruntime_runner(path: Path, threads: int = 1) -> Runner:
-    import onnxruntime as ort
+    from .onnx import ort_session
 
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    so.log_severity_level = 3
-    session = ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
+    session = ort_session(Path(path), threads)
     inp = session.get_inputs()[0]
     batch = inp.shape[0] if isinstance(inp.shape[0], int) and inp.shape[0] > 0 else None
     out_name = session.get_outputs()[0].name
