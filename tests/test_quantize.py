@@ -92,6 +92,80 @@ def test_per_layer_errors(setup):
     assert rows and {"node", "op", "score_db", "activation_sqnr_db", "weight_sqnr_db", "output_xmodel_sqnr_db"} <= set(rows[0])
     assert any(r["op"] == "Conv" and r["weight_sqnr_db"] for r in rows)
     assert all(r["score_db"] == min([*r["activation_sqnr_db"].values(), *r["weight_sqnr_db"].values()]) for r in rows)
+    assert not any(r["node"].startswith("channel_mean_matmul") for r in rows)  # deliberately float
+    assert not any(k.endswith(".bias") for r in rows for k in r["weight_sqnr_db"])  # int32 bias: not scored
+
+
+def _sqnr(x, y):
+    x, y = np.asarray(x, np.float64).ravel(), np.asarray(y, np.float64).ravel()
+    return 20 * np.log10(np.linalg.norm(x) / np.linalg.norm(x - y))
+
+
+def _run_with_outputs(path, names, x):
+    import onnxruntime as ort
+
+    model = onnx.load(str(path))
+    present = {o.name for o in model.graph.output}
+    model.graph.output.extend(onnx.helper.make_tensor_value_info(n, onnx.TensorProto.FLOAT, None)
+                              for n in names if n not in present)
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    return dict(zip(names, sess.run(names, {sess.get_inputs()[0].name: x})))
+
+
+def test_per_layer_errors_match_an_independent_computation(setup):
+    """The scores against float-vs-QDQ intermediate tensors computed here by other means (ORT's own
+    QuantizeLinear/DequantizeLinear, a per-channel loop): qdq_loss_debug scored a Conv reading a ReLU
+    output ~0 dB, because the quantizer removes that Relu and its pre-QDQ tensor is the pre-ReLU one."""
+    import onnxruntime as ort
+    from onnx import helper, numpy_helper
+
+    pre = pre_process(setup["onnx"], setup["work"] / "pre2.onnx")
+    qdq = quantize_qdq(pre, setup["work"] / "q2.onnx", setup["windows"], activation_type="QUInt8", method="MinMax")
+    x = setup["windows"][:16]
+    rows = {r["node"]: r for r in per_layer_errors(pre, qdq, x, setup["work"])}
+    fmodel, qmodel = onnx.load(str(pre)), onnx.load(str(qdq))
+    f_producer = {o: n for n in fmodel.graph.node for o in n.output}
+    qinit = {i.name: numpy_helper.to_array(i) for i in qmodel.graph.initializer}
+    finit = {i.name: numpy_helper.to_array(i) for i in fmodel.graph.initializer}
+    quant_of = {n.input[0]: n for n in qmodel.graph.node if n.op_type == "QuantizeLinear"}
+    # a quantized Conv reading a ReLU output of the float model (the case qdq_loss_debug got wrong)
+    conv = next(n for n in fmodel.graph.node if n.op_type == "Conv" and n.name in rows and n.input[0] in quant_of
+                and f_producer.get(n.input[0]) is not None and f_producer[n.input[0]].op_type == "Relu")
+    act, weight = conv.input[0], conv.input[1]
+    row = rows[conv.name]
+
+    # activation: the float tensor through ORT's own Q/DQ with the int8 model's scale and zero point
+    q = quant_of[act]
+    qdq_graph = helper.make_graph(
+        [helper.make_node("QuantizeLinear", ["x", "s", "z"], ["q"]), helper.make_node("DequantizeLinear", ["q", "s", "z"], ["y"])],
+        "qdq", [helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, None)],
+        [helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, None)],
+        [numpy_helper.from_array(qinit[q.input[1]], "s"), numpy_helper.from_array(qinit[q.input[2]], "z")])
+    qdq_model = helper.make_model(qdq_graph, opset_imports=[helper.make_opsetid("", 18)])
+    a = _run_with_outputs(pre, [act], x)[act]
+    assert a.min() >= 0 and np.abs(a).max() > 0
+    y = ort.InferenceSession(qdq_model.SerializeToString(), providers=["CPUExecutionProvider"]).run(None, {"x": a})[0]
+    assert row["activation_sqnr_db"][act] == pytest.approx(_sqnr(a, y), abs=0.5)
+    assert row["activation_sqnr_db"][act] > 20  # 8-bit MinMax on its own calibration data: ~40 dB
+
+    # weight: per-output-channel dequantization, channel by channel
+    dq = next(n for n in qmodel.graph.node if n.op_type == "DequantizeLinear" and n.input[0] == weight + "_quantized")
+    w_q, scale, zp = qinit[dq.input[0]], qinit[dq.input[1]], qinit[dq.input[2]]
+    assert next(att.i for att in dq.attribute if att.name == "axis") == 0 and scale.shape == (w_q.shape[0],)
+    w = np.stack([(w_q[c].astype(np.float64) - zp[c]) * scale[c] for c in range(w_q.shape[0])])
+    assert row["weight_sqnr_db"][weight] == pytest.approx(_sqnr(finit[weight], w), abs=0.5)
+    assert row["weight_sqnr_db"][weight] > 20
+    assert row["score_db"] > 10
+
+    # accumulated error at the model output (the final Gemm): float vs int8 velocity, plain runs
+    head = next(r for r in rows.values() if r["op"] == "Gemm" and r["node"] ==
+                next(n.name for n in fmodel.graph.node if n.output[0] == fmodel.graph.output[0].name))
+    out = fmodel.graph.output[0].name
+    direct = _sqnr(_run_with_outputs(pre, [out], x)[out], _run_with_outputs(qdq, [out], x)[out])
+    assert head["output_xmodel_sqnr_db"] == pytest.approx(direct, abs=0.5)
 
 
 def test_default_ate_fn_matches_a_direct_computation(setup):

@@ -8,8 +8,9 @@ int8, in order (`quantize_int8`):
    median); the faster one is kept. The figures go into the manifest.
 3. Calibration method: MinMax, Entropy and Percentile are each tried with that activation type; the one
    with the lowest ATE (the caller's `ate_fn(onnx_path) -> float`) is kept.
-4. Per-layer error (`onnxruntime.quantization.qdq_loss_debug`): the SQNR of each quantized activation
-   (its own QDQ error) and weight; a node's score is the worst (lowest) SQNR among its inputs.
+4. Per-layer error (`per_layer_errors`, float vs QDQ model run on the same windows): the SQNR of each
+   quantized activation (its own QDQ error) and weight; a node's score is the worst (lowest) SQNR among
+   its inputs.
 5. While the int8 ATE is more than `tolerance_pct` % above the float model's, the worst-scored nodes
    are kept in float (`nodes_to_exclude`), greedily, in growing steps (1, 2, 3, 4, 6, 8, 11, 16, ...).
 
@@ -186,50 +187,175 @@ def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activat
 
 def per_layer_errors(float_path: Path, qdq_path: Path, windows: np.ndarray, workdir: Path,
                      batch_size: int = 8) -> list[dict[str, Any]]:
-    """Per quantized node of the float (pre-processed) model: SQNR (dB) of its quantized inputs and weight.
+    """Per quantized node of the float (pre-processed) model: SQNR (dB) of its quantized inputs and weights.
 
-    `activation_sqnr_db`: each input activation against its own QDQ round trip in the int8 model;
-    `weight_sqnr_db`: the float weight against its dequantized int8 weight; `output_xmodel_sqnr_db`: the
-    node's output in the int8 model against the float model's (accumulated error); `score_db`: the
-    lowest input SQNR. Sorted worst (lowest score) first.
+    `activation_sqnr_db`: each quantized input activation of the float model against its own QDQ round
+    trip (the int8 model's scale and zero point applied to the float tensor); `weight_sqnr_db`: each
+    quantized constant input (weights, scalars; not the int32 bias of Conv/Gemm) against its dequantized
+    value, per channel along the DequantizeLinear's axis; `output_xmodel_sqnr_db`: the node's output in
+    the int8 model (after its QDQ, if any) against the float model's tensor of that name (accumulated
+    error); `score_db`: the lowest of its activation and weight SQNRs. Sorted worst (lowest score) first.
+
+    Computed directly rather than with `qdq_loss_debug`: ORT's QDQ quantizer removes a Relu (Clip)
+    that follows a quantized Conv/Gemm, the node writing the Relu's output name and the QuantizeLinear
+    (zero point at the type's minimum) doing the clamping. qdq_loss_debug then pairs the pre-ReLU tensor
+    with the post-QDQ one and reports the ReLU itself as quantization noise (~0 dB). Tensors that are
+    identically zero in the float model (dead units) have no defined SQNR and are left out.
+    `workdir` is unused (kept for the call signature).
     """
     import onnx
-    from onnxruntime.quantization import qdq_loss_debug as qd
+    from onnx import numpy_helper
 
-    aug_float, aug_qdq = workdir / "debug_float.onnx", workdir / "debug_qdq.onnx"
-    with _quiet():
-        qd.modify_model_output_intermediate_tensors(str(float_path), str(aug_float))
-        qd.modify_model_output_intermediate_tensors(str(qdq_path), str(aug_qdq))
-        float_acts = qd.collect_activations(str(aug_float), WindowReader(windows, batch_size))
-        qdq_acts = qd.collect_activations(str(aug_qdq), WindowReader(windows, batch_size))
-        act_err = qd.compute_activation_error(qd.create_activation_matching(qdq_acts, float_acts))
-        weight_err = {name: _sqnr_db(m["float"], m["dequantized"])
-                      for name, m in qd.create_weight_matching(str(float_path), str(qdq_path)).items()}
-    quantized_nodes = _quantized_node_names(onnx.load(str(qdq_path)))
-    rows = []
-    for node in onnx.load(str(float_path)).graph.node:
-        if node.name not in quantized_nodes:
+    from .export.onnx import CHANNEL_MEAN_PREFIX
+
+    fmodel, qmodel = onnx.load(str(float_path)), onnx.load(str(qdq_path))
+    fnodes = {n.name: n for n in fmodel.graph.node}
+    finit = {i.name: i for i in fmodel.graph.initializer}
+    f_values = {i.name for i in fmodel.graph.input} | {o for n in fmodel.graph.node for o in n.output}
+    qinit = {i.name: i for i in qmodel.graph.initializer}
+    producer = {o: n for n in qmodel.graph.node for o in n.output}
+    consumers: dict[str, list[Any]] = {}
+    for n in qmodel.graph.node:
+        for t in n.input:
+            consumers.setdefault(t, []).append(n)
+
+    def qparams(node: Any) -> tuple[np.ndarray, np.ndarray, int]:
+        scale = numpy_helper.to_array(qinit[node.input[1]]).astype(np.float64)
+        zp_init = qinit.get(node.input[2]) if len(node.input) > 2 and node.input[2] else None
+        zp = numpy_helper.to_array(zp_init) if zp_init is not None else np.zeros(scale.shape, np.uint8)
+        axis = next((a.i for a in node.attribute if a.name == "axis"), 1)  # ONNX default axis: 1
+        return scale, zp, axis
+
+    def per_axis(v: np.ndarray, ndim: int, axis: int) -> np.ndarray:
+        if v.size == 1 or ndim == 0:
+            return v.reshape(())
+        shape = [1] * ndim
+        shape[axis] = -1
+        return v.reshape(shape)
+
+    def dequantized_output(t: str) -> str | None:
+        """The DequantizeLinear output that the QuantizeLinear of `t` feeds, if `t` is quantized."""
+        for q in consumers.get(t, []):
+            if q.op_type == "QuantizeLinear":
+                for d in consumers.get(q.output[0], []):
+                    if d.op_type == "DequantizeLinear":
+                        return d.output[0]
+        return None
+
+    plans = []  # (node name, op, {activation: (scale, zp, axis)}, {weight: sqnr}, (float out, int8 out))
+    for node in qmodel.graph.node:
+        if node.op_type in ("QuantizeLinear", "DequantizeLinear") or node.name not in fnodes \
+                or node.name.startswith(CHANNEL_MEAN_PREFIX):
             continue
-        acts = {t: act_err[t]["qdq_err"] for t in node.input if t in act_err}
-        weights = {t: weight_err[t] for t in node.input if t in weight_err}
-        scores = [*acts.values(), *weights.values()]
+        fnode = fnodes[node.name]
+        acts: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+        weights: dict[str, float] = {}
+        quantized = False
+        for i, t in enumerate(node.input):
+            dq = producer.get(t)
+            if dq is None or dq.op_type != "DequantizeLinear":
+                continue
+            quantized = True
+            src = dq.input[0]
+            if src in qinit:  # a quantized constant
+                if node.op_type in ("Conv", "ConvTranspose", "Gemm") and i == 2:
+                    continue  # int32 bias (scale = input scale x weight scale): not a quantization choice
+                fname = fnode.input[i] if i < len(fnode.input) else ""
+                if fname not in finit:
+                    continue
+                ref = numpy_helper.to_array(finit[fname]).astype(np.float64)
+                scale, zp, axis = qparams(dq)
+                w = numpy_helper.to_array(qinit[src]).astype(np.float64)
+                deq = (w - per_axis(zp.astype(np.float64), w.ndim, axis)) * per_axis(scale, w.ndim, axis)
+                value = _sqnr_from_energies(float(np.sum(ref ** 2)), float(np.sum((ref - deq.reshape(ref.shape)) ** 2)))
+                if value is not None:
+                    weights[fname] = value
+            else:
+                q = producer.get(src)
+                if q is not None and q.op_type == "QuantizeLinear" and q.input[0] in f_values:
+                    acts[q.input[0]] = qparams(q)
+        if not quantized or not (acts or weights):
+            continue
+        out = node.output[0] if node.output else ""
+        q_out = dequantized_output(out) or out
+        # the float tensor of that name: the output itself, or (a graph output, which the quantizer renames
+        # to `<name>_QuantizeLinear_Input`) its DequantizeLinear output
+        f_out = out if out in f_values else q_out if q_out in f_values else None
+        plans.append((node.name, node.op_type, acts, weights, None if f_out is None else (f_out, q_out)))
+
+    f_names = sorted({a for _, _, acts, _, _ in plans for a in acts} | {o[0] for *_, o in plans if o})
+    q_names = sorted({o[1] for *_, o in plans if o})
+    f_energy = {a: [0.0, 0.0] for a in f_names}  # activation: [signal, own-QDQ noise]
+    x_energy = {o: [0.0, 0.0] for *_, o in plans if o}  # (float, int8) output: [signal, noise]
+    act_params = {a: p for _, _, acts, _, _ in plans for a, p in acts.items()}
+    f_run, q_run = (_with_outputs(m, names) for m, names in ((fmodel, f_names), (qmodel, q_names)))
+    fs, qs = _plain_session(f_run), _plain_session(q_run)
+    input_name = fs.get_inputs()[0].name
+    for start in range(0, len(windows), int(batch_size)):
+        feed = {input_name: np.ascontiguousarray(windows[start:start + int(batch_size)], dtype=np.float32)}
+        fv = dict(zip(f_names, fs.run(f_names, feed))) if f_names else {}
+        qv = dict(zip(q_names, qs.run(q_names, feed))) if q_names else {}
+        for a, (scale, zp, axis) in act_params.items():
+            x = fv[a].astype(np.float64)
+            info = np.iinfo(zp.dtype)
+            s, z = per_axis(scale, x.ndim, axis), per_axis(zp.astype(np.float64), x.ndim, axis)
+            y = (np.clip(np.rint(x / s) + z, info.min, info.max) - z) * s
+            f_energy[a][0] += float(np.sum(x ** 2))
+            f_energy[a][1] += float(np.sum((x - y) ** 2))
+        for (fo, qo), e in x_energy.items():
+            x, y = fv[fo].astype(np.float64), qv[qo].astype(np.float64)
+            e[0] += float(np.sum(x ** 2))
+            e[1] += float(np.sum((x - y.reshape(x.shape)) ** 2))
+
+    rows = []
+    for name, op, acts, weights, outs in plans:
+        act_db = {a: v for a in acts if (v := _sqnr_from_energies(*f_energy[a])) is not None}
+        scores = [*act_db.values(), *weights.values()]
         if not scores:
             continue
-        out = act_err.get(node.output[0], {}).get("xmodel_err") if node.output else None
-        rows.append({"node": node.name, "op": node.op_type, "score_db": float(min(scores)),
-                     "activation_sqnr_db": {k: float(v) for k, v in acts.items()},
-                     "weight_sqnr_db": {k: float(v) for k, v in weights.items()},
-                     "output_xmodel_sqnr_db": None if out is None else float(out)})
+        rows.append({"node": name, "op": op, "score_db": float(min(scores)),
+                     "activation_sqnr_db": act_db, "weight_sqnr_db": weights,
+                     "output_xmodel_sqnr_db": None if outs is None else _sqnr_from_energies(*x_energy[outs])})
     rows.sort(key=lambda r: r["score_db"])
     return rows
 
 
-def _sqnr_db(reference: Any, test: Any) -> float:
-    """qdq_loss_debug's SQNR (20 log10 |x| / |x - y|), also for scalar weights (which its helper rejects)."""
-    from onnxruntime.quantization.qdq_loss_debug import compute_signal_to_quantization_noice_ratio
+def _plain_session(model_bytes: bytes) -> Any:
+    """One-thread session without graph optimizations: the QDQ pairs run as written (simulated int8)."""
+    import onnxruntime as ort
 
-    return float(compute_signal_to_quantization_noice_ratio(np.atleast_1d(np.asarray(reference, np.float32)),
-                                                            np.atleast_1d(np.asarray(test, np.float32))))
+    so = ort.SessionOptions()
+    so.intra_op_num_threads, so.inter_op_num_threads, so.log_severity_level = 1, 1, 3
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    return ort.InferenceSession(model_bytes, sess_options=so, providers=["CPUExecutionProvider"])
+
+
+def _with_outputs(model: Any, names: Sequence[str]) -> bytes:
+    """A copy of `model` (serialized) with the tensors `names` added to its graph outputs."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    copy = onnx.ModelProto()
+    copy.CopyFrom(model)
+    present = {o.name for o in copy.graph.output}
+    for name in names:
+        if name not in present:
+            copy.graph.output.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, None))
+    return copy.SerializeToString()
+
+
+def _sqnr_from_energies(signal: float, noise: float) -> float | None:
+    """10 log10(signal / noise) (= 20 log10 |x| / |x - y|); None for a zero signal, at most 300 dB."""
+    if not signal > 0:
+        return None
+    return float(10.0 * np.log10(signal / max(noise, signal * 1e-30)))
+
+
+def _sqnr_db(reference: Any, test: Any) -> float | None:
+    """SQNR (dB) of `test` against `reference`, 20 log10 |x| / |x - y|; None when `reference` is zero."""
+    x = np.asarray(reference, np.float64).ravel()
+    y = np.asarray(test, np.float64).ravel()
+    return _sqnr_from_energies(float(x @ x), float((x - y) @ (x - y)))
 
 
 def _quantized_node_names(qdq_model: Any) -> set[str]:
@@ -340,7 +466,7 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
         "criterion": {"ate_change_pct_max": tolerance_pct, "met": met},
         "excluded_nodes": excluded, "exclusion_steps": steps,
         "per_layer_errors": layers[:10], "per_layer_error_metric": (
-            "SQNR in dB (qdq_loss_debug.compute_signal_to_quantization_noice_ratio), lower is worse; "
+            "SQNR in dB (20 log10 |x| / |x - y|, per_layer_errors), lower is worse; "
             f"measured on {len(debug_x)} calibration windows, before any exclusion"),
         "quantized_nodes": None,
     }
