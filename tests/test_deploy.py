@@ -69,3 +69,18 @@ def test_unusable_checkpoint_is_exit_2(tmp_path, capsys):
     (tmp_path / "bad.pt").write_text("nope")
     assert main(["deploy", str(tmp_path / "bad.pt"), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_markdown_tables_keep_their_columns_and_skipped_formats_are_named(tmp_path):
+    from tinyio_export.report import ARTIFACT_HEADERS, write_report
+
+    report = {"passed": True, "artifacts": [{"name": "onnx", "path": "tinyio.onnx", "verdict": "pass"}],
+              "skipped": [{"name": "executorch", "reason": "executorch is not installed"}]}
+    write_report(report, tmp_path, {})
+    md = (tmp_path / "report.md").read_text()
+    header = next(line for line in md.splitlines() if line.startswith("| format"))
+    row = next(line for line in md.splitlines() if line.startswith("| onnx"))
+    # a pipe inside a header ("max |Δv|") must not add columns
+    assert header.replace("\\|", "").count("|") == row.replace("\\|", "").count("|") == len(ARTIFACT_HEADERS) + 1
+    assert "executorch: executorch is not installed" in md
+    assert "executorch is not installed" in (tmp_path / "report.html").read_text()

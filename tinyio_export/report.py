@@ -68,7 +68,7 @@ def format_terminal(report: Mapping[str, Any]) -> str:
 
 
 def _md_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines = ["| " + " | ".join(h.replace("|", "\\|") for h in headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
     return "\n".join(lines)
 
@@ -166,6 +166,8 @@ def write_report(report: Mapping[str, Any], out_dir: str | os.PathLike, figures:
           report.get("budget_notes", ""), ""]
     for title, files in figures.items():
         md += [f"## {title}", ""] + [f"![{f}]({f})" for f in files] + [""]
+    if report.get("skipped"):
+        md += ["## Skipped", ""] + [f"- {k['name']}: {k['reason']}" for k in report["skipped"]] + [""]
     if report.get("failures"):
         md += ["## Failures", ""] + [f"- {f}" for f in report["failures"]] + [""]
     md += ["## Steps", "", _md_table(["step", "seconds"], [[s["name"], f"{s['seconds']:.1f}"] for s in report.get("steps", [])])]
@@ -179,6 +181,9 @@ def write_report(report: Mapping[str, Any], out_dir: str | os.PathLike, figures:
     for title, files in figures.items():
         body.append(f"<h2>{html.escape(title)}</h2><div>" + "".join(
             f'<img src="{html.escape(f)}" alt="{html.escape(f)}">' for f in files) + "</div>")
+    if report.get("skipped"):
+        body.append("<h2>Skipped</h2><ul>" + "".join(
+            f"<li>{html.escape(k['name'])}: {html.escape(k['reason'])}</li>" for k in report["skipped"]) + "</ul>")
     if report.get("failures"):
         body.append("<h2>Failures</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in report["failures"]) + "</ul>")
     body.append("<h2>Steps</h2>" + _html_table(["step", "seconds"], [[s["name"], f"{s['seconds']:.1f}"] for s in report.get("steps", [])]))
