@@ -1,13 +1,13 @@
 """StreamResampler: chunking invariance, interpolation accuracy, and trajectory bounds for 50 / 100 Hz input."""
 
 import numpy as np
-import onnx
 import pytest
-from onnx import TensorProto, helper, numpy_helper
 
 from tinyio_runtime import frames
 from tinyio_runtime.reckoner import DeadReckoner, to_model_frame
 from tinyio_runtime.resample import SLERP_DOT_THRESHOLD, StreamResampler, grid_count, resample, slerp_arrays
+
+from onnx_models import conv_model
 
 X_AXIS = np.array([1.0, 0.0, 0.0])
 
@@ -36,23 +36,7 @@ def times(rate, seconds, jitter=0.0, seed=0, t0=0.0):
 
 
 def make_model(path):
-    rng = np.random.default_rng(0)
-    arrs = {"w1": rng.standard_normal((8, 6, 5)) * 0.15, "b1": rng.standard_normal(8) * 0.1,
-            "w2": rng.standard_normal((2, 8, 3)) * 0.15, "b2": rng.standard_normal(2) * 0.1}
-    inits = [numpy_helper.from_array(v.astype(np.float32), k) for k, v in arrs.items()]
-    nodes = [helper.make_node("Conv", ["imu", "w1", "b1"], ["c1"], kernel_shape=[5], strides=[2], pads=[2, 2]),
-             helper.make_node("Relu", ["c1"], ["r1"]),
-             helper.make_node("Conv", ["r1", "w2", "b2"], ["c2"], kernel_shape=[3]),
-             helper.make_node("ReduceMean", ["c2"], ["velocity"], axes=[2], keepdims=0)]
-    g = helper.make_graph(nodes, "t", [helper.make_tensor_value_info("imu", TensorProto.FLOAT, ["b", 6, 200])],
-                          [helper.make_tensor_value_info("velocity", TensorProto.FLOAT, ["b", 2])], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
-    m.ir_version = 8
-    for k, v in {"tinyio.window": "200", "tinyio.step": "10", "tinyio.sample_rate_hz": "200"}.items():
-        p = m.metadata_props.add()
-        p.key, p.value = k, v
-    onnx.save(m, str(path))
-    return str(path)
+    return conv_model(path)
 
 
 def scalar_run(rs, t, g, a, q):

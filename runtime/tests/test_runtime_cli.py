@@ -7,15 +7,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import onnx
 import pytest
-from onnx import TensorProto, helper, numpy_helper
 
 from tinyio_runtime import frames, metrics
 from tinyio_runtime.cli import main
 from tinyio_runtime.io import (RecordingError, read_recording, read_trajectory_csv, write_recording_csv,
                                write_trajectory_csv)
 from tinyio_runtime.reckoner import reckon_offline
+
+from onnx_models import conv_model
 
 RUNTIME_DIR = Path(__file__).resolve().parents[1]
 META = {"tinyio.window": "200", "tinyio.step": "10", "tinyio.sample_rate_hz": "200",
@@ -24,24 +24,7 @@ META = {"tinyio.window": "200", "tinyio.step": "10", "tinyio.sample_rate_hz": "2
 
 
 def make_model(path, metadata=True):
-    rng = np.random.default_rng(0)
-    arrs = {"w1": rng.standard_normal((8, 6, 5)) * 0.15, "b1": rng.standard_normal(8) * 0.1,
-            "w2": rng.standard_normal((2, 8, 3)) * 0.15, "b2": rng.standard_normal(2) * 0.1}
-    inits = [numpy_helper.from_array(v.astype(np.float32), k) for k, v in arrs.items()]
-    nodes = [helper.make_node("Conv", ["imu", "w1", "b1"], ["c1"], kernel_shape=[5], strides=[2], pads=[2, 2]),
-             helper.make_node("Relu", ["c1"], ["r1"]),
-             helper.make_node("Conv", ["r1", "w2", "b2"], ["c2"], kernel_shape=[3]),
-             helper.make_node("ReduceMean", ["c2"], ["velocity"], axes=[2], keepdims=0)]
-    g = helper.make_graph(nodes, "t", [helper.make_tensor_value_info("imu", TensorProto.FLOAT, ["b", 6, 200])],
-                          [helper.make_tensor_value_info("velocity", TensorProto.FLOAT, ["b", 2])], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
-    m.ir_version = 8
-    if metadata:
-        for k, v in META.items():
-            p = m.metadata_props.add()
-            p.key, p.value = k, v
-    onnx.save(m, str(path))
-    return str(path)
+    return conv_model(path, META if metadata else None)
 
 
 def synthetic(seconds=40.0, rate=200.0, seed=0, t0=100.0):

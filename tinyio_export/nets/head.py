@@ -41,3 +41,11 @@ class FCOutputModule(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.transition(x)
         return self.fc(x.flatten(1))
+
+
+def head_for(config, in_planes: int, *, deploy: bool) -> FCOutputModule:
+    """The head a TinyIOConfig or RResNetConfig describes, on `in_planes` channels of length head_in_dim."""
+    return FCOutputModule(
+        in_planes, config.out_dim, trans_planes=config.head_transition, fc_dim=config.head_fc,
+        in_dim=config.head_in_dim, dropout=config.head_dropout, deploy=deploy,
+    )

@@ -5,7 +5,7 @@ import torch
 from torch import nn
 
 from .config import RResNetConfig
-from .head import FCOutputModule
+from .head import head_for
 
 
 def _norm(channels: int, deploy: bool) -> nn.Module:
@@ -57,15 +57,7 @@ class RResNet(nn.Module):
             groups.append(nn.Sequential(*blocks))
             c_in = width
         self.residual_groups = nn.Sequential(*groups)
-        self.output_block = FCOutputModule(
-            c_in,
-            config.out_dim,
-            trans_planes=config.head_transition,
-            fc_dim=config.head_fc,
-            in_dim=config.head_in_dim,
-            dropout=config.head_dropout,
-            deploy=deploy,
-        )
+        self.output_block = head_for(config, c_in, deploy=deploy)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.output_block(self.residual_groups(self.input_block(x)))

@@ -6,7 +6,7 @@ from torch import nn
 
 from .blocks import DPAA, LIOB, RepBlock
 from .config import TinyIOConfig
-from .head import FCOutputModule
+from .head import head_for
 
 
 class TinyIO(nn.Module):
@@ -34,15 +34,7 @@ class TinyIO(nn.Module):
             stages.append(nn.Sequential(*blocks))
         self.stages = nn.Sequential(*stages)
         self.end = RepBlock(c_in, config.end_width, 1, identity_bn=config.identity_bn, deploy=deploy)
-        self.head = FCOutputModule(
-            config.end_width,
-            config.out_dim,
-            trans_planes=config.head_transition,
-            fc_dim=config.head_fc,
-            in_dim=config.head_in_dim,
-            dropout=config.head_dropout,
-            deploy=deploy,
-        )
+        self.head = head_for(config, config.end_width, deploy=deploy)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.pool(self.stem(x))
