@@ -195,3 +195,14 @@ def test_fp16(setup):
     assert report["opset"] == 18
     x, y = load_reference(setup["out"])
     assert np.abs(onnxruntime_runner(out)(x) - y).max() <= 1e-2
+
+
+def test_the_raw_imu_input_is_never_quantized():
+    """One uint8 scale for gyro (rad/s) and accel (m/s^2) wrecks the gyro: the input's readers stay float."""
+    *_, out, manifest = small_export()
+    int8 = onnx.load(str(out / "tinyio.int8.onnx"))
+    readers = [n for n in int8.graph.node if "imu" in n.input]
+    assert readers and all(n.op_type == "Conv" for n in readers)  # the float stem conv, no QuantizeLinear
+    quant = next(a for a in manifest["artifacts"] if a["name"] == "int8")["quantization"]
+    assert set(quant["always_float"]) >= {n.name for n in readers}
+    assert any(n.op_type == "QuantizeLinear" for n in int8.graph.node)  # the rest is quantized

@@ -154,13 +154,22 @@ def pre_process(float_path: Path, out_path: Path) -> Path:
     return out_path
 
 
-def _channel_mean_nodes(path: Path) -> list[str]:
-    """DPAA's channel means (MatMuls with a constant 1/C row, see export.onnx): kept float, as ReduceMean was."""
+def always_float_nodes(path: Path) -> list[str]:
+    """Nodes int8 never quantizes: those reading the graph input, and DPAA's channel means.
+
+    The input holds gyro (rad/s, about +-0.5 when walking) and accel (m/s^2, gravity ~9.8) in one tensor:
+    a per-tensor uint8 scale sized for the accelerometer leaves the gyroscope ~0.1 rad/s of resolution,
+    and heading integrates that error (measured on the demo checkpoint over the held-out sequences: mean ATE
+    +6.3 % with the stem conv quantized, +0.5 % with it in float, for 0.7 % of the MACs). The channel means
+    are MatMuls with a constant 1/C row (export.onnx), kept float as the ReduceMean they replace was.
+    """
     import onnx
 
     from .export.onnx import CHANNEL_MEAN_PREFIX
 
-    return [n.name for n in onnx.load(str(path)).graph.node if n.name.startswith(CHANNEL_MEAN_PREFIX)]
+    graph = onnx.load(str(path)).graph
+    inputs = {i.name for i in graph.input} - {i.name for i in graph.initializer}
+    return [n.name for n in graph.node if n.name.startswith(CHANNEL_MEAN_PREFIX) or inputs & set(n.input)]
 
 
 def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activation_type: str, method: str,
@@ -179,7 +188,7 @@ def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activat
             quant_format=QuantFormat.QDQ, per_channel=True, reduce_range=False,
             activation_type=QuantType[activation_type], weight_type=QuantType.QInt8,
             calibrate_method=CalibrationMethod[method],
-            nodes_to_exclude=[*nodes_to_exclude, *_channel_mean_nodes(pre_path)] or None,
+            nodes_to_exclude=[*nodes_to_exclude, *always_float_nodes(pre_path)] or None,
             calibration_cache_path=cache,
         )
     return out_path
@@ -465,6 +474,9 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
         "ate_description": getattr(ate_fn, "description", getattr(ate_fn, "__name__", "caller-supplied ate_fn")),
         "criterion": {"ate_change_pct_max": tolerance_pct, "met": met},
         "excluded_nodes": excluded, "exclusion_steps": steps,
+        "always_float": always_float_nodes(pre),
+        "always_float_reason": ("nodes reading the raw IMU input (one uint8 scale cannot serve gyro rad/s and "
+                                "accel m/s^2) and DPAA's channel-mean MatMuls"),
         "per_layer_errors": layers[:10], "per_layer_error_metric": (
             "SQNR in dB (20 log10 |x| / |x - y|, per_layer_errors), lower is worse; "
             f"measured on {len(debug_x)} calibration windows, before any exclusion"),
