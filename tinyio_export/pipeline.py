@@ -154,7 +154,8 @@ def deploy(
     check_sequences = [crop for seq in load_sequences(heldout)
                        for crop in crop_sequences([seq], check_seconds, ckpt.config.window)]
     with step("export every format (int8 calibrated and quantized inside)") as note:
-        manifest = export_artifacts(ckpt, out, formats=formats, calib_dir=calib, force=True, latency_runs=100,
+        manifest = export_artifacts(ckpt, out, formats=formats, calib_dir=calib, heldout_dir=heldout, force=True,
+                                    latency_runs=100,
                                     ate_fn=default_ate_fn(check_sequences, ckpt.config.window, 10))
         note["detail"] = f"{len(manifest['artifacts'])} artifacts, {len(manifest.get('failed', []))} failed"
     done(note, "export + quantize")

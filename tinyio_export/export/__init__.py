@@ -355,15 +355,16 @@ class _Exporter:
         src = self._needs_onnx()
         if calib_windows is None or len(calib_windows) == 0:
             raise ExportInputError("no calibration data: pass --calib DATA (a folder of RoNIN-layout sequences)")
-        basis = [calib_windows]
-        if ate_fn is None:
-            held = Path(heldout_dir) if heldout_dir is not None else _bundled("heldout")
-            if held is None:
-                raise ExportInputError("no held-out sequences for the int8 ATE criterion: pass --heldout DATA")
-            held_seqs = _load_sequences(held, "held-out")
-            ate_fn = default_ate_fn(held_seqs, self.deploy.config.window, 10)
-            from ..quantize import calibration_windows
+        from ..quantize import calibration_windows
 
+        basis = [calib_windows]
+        held = Path(heldout_dir) if heldout_dir is not None else _bundled("heldout")
+        held_seqs = _load_sequences(held, "held-out") if held is not None else None
+        if ate_fn is None:
+            if held_seqs is None:
+                raise ExportInputError("no held-out sequences for the int8 ATE criterion: pass --heldout DATA")
+            ate_fn = default_ate_fn(held_seqs, self.deploy.config.window, 10)
+        if held_seqs:  # the bound must cover the data verify will check, whoever judges the ATE
             basis.append(calibration_windows(held_seqs, self.deploy.config.window, 10, 512))
         report = quantize_int8(src, self.staging / ARTIFACTS["int8"]["path"], calib_windows, ate_fn=ate_fn,
                                workdir=self.work / "int8", metadata=self.meta["int8"], latency_runs=latency_runs,
