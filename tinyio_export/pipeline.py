@@ -86,10 +86,12 @@ def replay_artifacts(artifact_dir: Path, entries: Sequence[dict], sequence_dirs:
     return out
 
 
-def budget_table(train_profile: dict, deploy_profile: dict, rresnet_profile: dict, budget: Any, rresnet_budget: Any) -> list[dict]:
-    """Our TinyIO, TinyIO_deploy and R-ResNet figures beside the paper's Table I."""
-    return [
-        {"model": "TinyIO (train form)", "ours": train_profile, "paper": budget.paper.get("train")},
+def budget_table(train_profile: dict | None, deploy_profile: dict, rresnet_profile: dict, budget: Any,
+                 rresnet_budget: Any) -> list[dict]:
+    """Our TinyIO, TinyIO_deploy and R-ResNet figures beside the paper's Table I (no train row for a
+    checkpoint that is already in deploy form)."""
+    rows = [{"model": "TinyIO (train form)", "ours": train_profile, "paper": budget.paper.get("train")}] if train_profile else []
+    return rows + [
         {"model": "TinyIO_deploy", "ours": deploy_profile, "paper": budget.paper.get("deploy")},
         {"model": "R-ResNet", "ours": rresnet_profile, "paper": rresnet_budget.paper.get("train")},
     ]
@@ -186,7 +188,7 @@ def deploy(
 
     with step("report") as note:
         result = _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seconds,
-                           budget_table(train_profile or deploy_profile, deploy_profile, rresnet_profile, budget, rresnet_budget),
+                           budget_table(train_profile, deploy_profile, rresnet_profile, budget, rresnet_budget),
                            steps)
         figures = _figures(out, report, check_sequences, ref_predict, manifest)
         note["detail"] = f"{sum(len(f) for f in figures.values())} plots"
