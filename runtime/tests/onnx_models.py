@@ -16,9 +16,14 @@ def conv_model(path, metadata=WINDOW_METADATA) -> str:
              helper.make_node("Relu", ["c1"], ["r1"]),
              helper.make_node("Conv", ["r1", "w2", "b2"], ["c2"], kernel_shape=[3]),
              helper.make_node("ReduceMean", ["c2"], ["velocity"], axes=[2], keepdims=0)]
-    g = helper.make_graph(nodes, "t", [helper.make_tensor_value_info("imu", TensorProto.FLOAT, ["b", 6, 200])],
+    return save_model(nodes, inits, path, metadata)
+
+
+def save_model(nodes, inits, path, metadata=WINDOW_METADATA, opset: int = 17, name: str = "t") -> str:
+    """Save a graph with TinyIO's contract (imu [b, 6, 200] -> velocity [b, 2]) and metadata; returns the path."""
+    g = helper.make_graph(nodes, name, [helper.make_tensor_value_info("imu", TensorProto.FLOAT, ["b", 6, 200])],
                           [helper.make_tensor_value_info("velocity", TensorProto.FLOAT, ["b", 2])], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", opset)])
     m.ir_version = 8
     for k, v in (metadata or {}).items():
         p = m.metadata_props.add()

@@ -12,6 +12,8 @@ from tinyio_runtime import frames
 from tinyio_runtime.model import ModelMetadataError, load_session, read_model_info, run_windows
 from tinyio_runtime.reckoner import DeadReckoner, reckon_offline, to_model_frame
 
+from onnx_models import save_model
+
 META = {
     "tinyio.window": "200", "tinyio.step": "10", "tinyio.sample_rate_hz": "200",
     "tinyio.channels": "gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z",
@@ -70,15 +72,7 @@ def make_attention_model(path, *, seed=0):
         helper.make_node("Conv", ["g1", "w2", "b2"], ["c2"], kernel_shape=[3]),
         helper.make_node("ReduceMean", ["c2", "ax2"], ["velocity"], keepdims=0),
     ]
-    g = helper.make_graph(nodes, "attn", [helper.make_tensor_value_info("imu", TensorProto.FLOAT, ["b", 6, 200])],
-                          [helper.make_tensor_value_info("velocity", TensorProto.FLOAT, ["b", 2])], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 18)])
-    m.ir_version = 8
-    for k, v in META.items():
-        p = m.metadata_props.add()
-        p.key, p.value = k, v
-    onnx.save(m, str(path))
-    return str(path)
+    return save_model(nodes, inits, path, META, opset=18, name="attn")
 
 
 def motion(t):
@@ -407,14 +401,7 @@ def test_nonfinite_model_output_not_integrated(tmp_path):
              helper.make_node("ReduceMean", ["c1"], ["m"], axes=[2], keepdims=0),
              helper.make_node("Sub", ["c", "m"], ["d"]),
              helper.make_node("Sqrt", ["d"], ["velocity"])]
-    g = helper.make_graph(nodes, "nan", [helper.make_tensor_value_info("imu", TensorProto.FLOAT, ["b", 6, 200])],
-                          [helper.make_tensor_value_info("velocity", TensorProto.FLOAT, ["b", 2])], inits)
-    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
-    m.ir_version = 8
-    for k, v in META.items():
-        p = m.metadata_props.add()
-        p.key, p.value = k, v
-    onnx.save(m, path)
+    save_model(nodes, inits, path, META, opset=17, name="nan")
     n = 2000
     t = np.arange(n) / 200.0
     gy = rng.normal(0, 0.1, (n, 3))
