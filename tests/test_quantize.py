@@ -132,8 +132,11 @@ def test_per_layer_errors_match_an_independent_computation(setup):
     finit = {i.name: numpy_helper.to_array(i) for i in fmodel.graph.initializer}
     quant_of = {n.input[0]: n for n in qmodel.graph.node if n.op_type == "QuantizeLinear"}
     # a quantized Conv reading a ReLU output of the float model (the case qdq_loss_debug got wrong)
-    conv = next(n for n in fmodel.graph.node if n.op_type == "Conv" and n.name in rows and n.input[0] in quant_of
-                and f_producer.get(n.input[0]) is not None and f_producer[n.input[0]].op_type == "Relu")
+    # (with random weights some ReLU outputs, e.g. of a 1-channel DPAA fc1, are all zero: take a live one)
+    candidates = [n for n in fmodel.graph.node if n.op_type == "Conv" and n.name in rows and n.input[0] in quant_of
+                  and f_producer.get(n.input[0]) is not None and f_producer[n.input[0]].op_type == "Relu"]
+    live = _run_with_outputs(pre, [n.input[0] for n in candidates], x)
+    conv = next(n for n in candidates if np.abs(live[n.input[0]]).max() > 0)
     act, weight = conv.input[0], conv.input[1]
     row = rows[conv.name]
 
@@ -201,7 +204,11 @@ def test_the_raw_imu_input_is_never_quantized():
     """One uint8 scale for gyro (rad/s) and accel (m/s^2) wrecks the gyro: the input's readers stay float."""
     *_, out, manifest = small_export()
     int8 = onnx.load(str(out / "tinyio.int8.onnx"))
-    readers = [n for n in int8.graph.node if "imu" in n.input]
+    views, raw = {"Unsqueeze", "Squeeze", "Reshape", "Flatten", "Identity"}, {"imu"}
+    for node in int8.graph.node:  # the CPU graph form unsqueezes the input before the stem conv
+        if node.op_type in views and node.input[0] in raw:
+            raw.update(node.output)
+    readers = [n for n in int8.graph.node if n.op_type not in views and raw & set(n.input)]
     assert readers and all(n.op_type == "Conv" for n in readers)  # the float stem conv, no QuantizeLinear
     quant = next(a for a in manifest["artifacts"] if a["name"] == "int8")["quantization"]
     assert set(quant["always_float"]) >= {n.name for n in readers}

@@ -37,6 +37,7 @@ from onnxruntime.quantization import CalibrationDataReader
 from .checkpoint import file_sha256
 
 ACTIVATION_TYPES = ("QUInt8", "QInt8")
+_SHAPE_ONLY_OPS = {"Unsqueeze", "Squeeze", "Reshape", "Flatten", "Identity"}
 METHODS = ("MinMax", "Entropy", "Percentile")
 EXCLUSION_STEPS = (1, 2, 3, 4, 6, 8, 11, 16, 22, 32, 45, 64, 90, 128)
 AteFn = Callable[[Path], float]
@@ -162,14 +163,19 @@ def always_float_nodes(path: Path) -> list[str]:
     and heading integrates that error (measured on the demo checkpoint over the held-out sequences: mean ATE
     +6.3 % with the stem conv quantized, +0.5 % with it in float, for 0.7 % of the MACs). The channel means
     are MatMuls with a constant 1/C row (export.onnx), kept float as the ReduceMean they replace was.
+    The input is followed through shape-only ops (the CPU graph form unsqueezes it before the stem conv).
     """
     import onnx
 
     from .export.onnx import CHANNEL_MEAN_PREFIX
 
     graph = onnx.load(str(path)).graph
-    inputs = {i.name for i in graph.input} - {i.name for i in graph.initializer}
-    return [n.name for n in graph.node if n.name.startswith(CHANNEL_MEAN_PREFIX) or inputs & set(n.input)]
+    raw_input = {i.name for i in graph.input} - {i.name for i in graph.initializer}
+    for node in graph.node:  # topological order: views of views are found in one pass
+        if node.op_type in _SHAPE_ONLY_OPS and node.input and node.input[0] in raw_input:
+            raw_input.update(node.output)
+    return [n.name for n in graph.node if n.name.startswith(CHANNEL_MEAN_PREFIX)
+            or (n.op_type not in _SHAPE_ONLY_OPS and raw_input & set(n.input))]
 
 
 def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activation_type: str, method: str,

@@ -308,13 +308,34 @@ def channel_means_as_matmul(proto: Any) -> int:
     return count
 
 
+GRAPH_FORMS = ("cpu", "plain")
+
+
 def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
-                workdir: Path) -> dict[str, Any]:
-    """The fp32 ONNX file of the deploy model with a dynamic batch; returns a report for the manifest."""
+                workdir: Path, *, graph_form: str = "cpu") -> dict[str, Any]:
+    """The fp32 ONNX file of the deploy model with a dynamic batch; returns a report for the manifest.
+
+    ``graph_form="cpu"`` (default) writes the CPU graph form of `export.cpu_form` (conv blocks as 2-D
+    convs, DPAA in fewer ops: same numbers, faster in ONNX Runtime); ``"plain"`` the model as torch
+    traces it.
+    """
+    from .cpu_form import to_cpu_form
+
+    if graph_form not in GRAPH_FORMS:
+        raise ValueError(f"graph_form must be one of {GRAPH_FORMS}, not {graph_form!r}")
     config = deploy.config
     warnings_out: list[str] = []
     example = torch.from_numpy(np.ascontiguousarray(probe[:2], dtype=np.float32))
-    raw = torch_to_onnx(deploy, example, workdir / "raw.onnx", dynamic_batch=True, warnings_out=warnings_out)
+    graph_model = to_cpu_form(deploy) if graph_form == "cpu" else deploy
+    rewrite_diff = 0.0
+    if graph_model is not deploy:  # the rewrite must not change the numbers
+        with torch.no_grad():
+            x = torch.from_numpy(np.ascontiguousarray(probe, dtype=np.float32))
+            reference = deploy(x)
+            rewrite_diff = float((graph_model(x) - reference).abs().max())
+        if rewrite_diff > 1e-5 * (1.0 + float(reference.abs().max())):
+            raise ExportError(f"the CPU graph form changed the output by {rewrite_diff:.3g}")
+    raw = torch_to_onnx(graph_model, example, workdir / "raw.onnx", dynamic_batch=True, warnings_out=warnings_out)
     rename_batch_dim(raw)
     simplified, simp = simplify(raw, probe, fixed_batch=None)
     rename_batch_dim(simplified)
@@ -322,4 +343,5 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     check_io_contract(simplified, config.window, None, config.in_channels, config.out_dim)
     info = finish_onnx(simplified, path, metadata)
     return {**info, "exporter": f"torch.onnx.export(dynamo=True) torch {torch.__version__}",
+            "graph_form": graph_form, "graph_form_max_abs_diff": rewrite_diff,
             "simplify": simp, "channel_means_as_matmul": rewritten, "warnings": warnings_out}

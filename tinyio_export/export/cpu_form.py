@@ -1,0 +1,115 @@
+"""The CPU graph form of the plain ONNX file: the same network, arranged for ONNX Runtime's fast CPU kernels.
+
+Two facts measured on ONNX Runtime 1.32's CPU provider (docs/performance.md) shape it:
+
+* 2-D convolutions run through its blocked-layout (NCHWc) kernels, 1-D ones through im2col + GEMM: the
+  same conv is faster as a Conv2d with a (1, k) kernel on a [B, C, 1, L] tensor.
+* A broadcast multiply of a [B, C, L] tensor by a [B, C, 1] or [B, 1, L] one costs about 5 us at TinyIO's
+  sizes (a loop over C spans of L elements), a same-shape one under 1 us, and most of DPAA's time is
+  such broadcasts.
+
+So `to_cpu_form` returns a copy in which
+
+* every conv block (a RepBlock, fused or not; R-ResNet's BasicBlock1D and its input block; a bare
+  MaxPool1d) runs as its 2-D twin on ``x.unsqueeze(2)`` and is squeezed back after the block, so a
+  block's conv, BN and ReLU stay together for ONNX Runtime's fusions;
+* every DPAA computes ``x * (alpha * w_c + beta * w_t)`` (one broadcast Add and one same-shape Mul
+  instead of four multiplies and an add) with one pass of the shared MLP over ``[avg | max]``.
+
+The result equals the input model up to float rounding (checked at export); the file contract (imu
+[batch, 6, window] -> velocity [batch, 2]) and every parameter are unchanged, and DPAA stays in 1-D so
+its channel mean still becomes the batch-invariant MatMul of `export.onnx`.
+"""
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from ..nets.blocks import DPAA, RepBlock
+from ..nets.rresnet import BasicBlock1D
+from .mobile import conv2d_from_conv1d, maxpool2d_from_maxpool1d
+
+# Modules whose forward is written with rank-agnostic ops, so that their 2-D twin runs on [B, C, 1, L].
+_PLANAR_BLOCKS = (RepBlock, BasicBlock1D)
+_PLANAR_LEAVES = (nn.Conv1d, nn.BatchNorm1d, nn.MaxPool1d, nn.ReLU, nn.Identity)
+
+
+def batchnorm2d_from_batchnorm1d(bn: nn.BatchNorm1d) -> nn.BatchNorm2d:
+    """A BatchNorm2d with the same affine parameters and running statistics (eval mode)."""
+    new = nn.BatchNorm2d(bn.num_features, bn.eps, bn.momentum, bn.affine, bn.track_running_stats)
+    new.load_state_dict(bn.state_dict())
+    return new.to(bn.running_mean.dtype if bn.running_mean is not None else torch.float32).eval()
+
+
+def _to_2d(module: nn.Module) -> nn.Module:
+    if isinstance(module, nn.Conv1d):
+        return conv2d_from_conv1d(module)
+    if isinstance(module, nn.BatchNorm1d):
+        return batchnorm2d_from_batchnorm1d(module)
+    if isinstance(module, nn.MaxPool1d):
+        return maxpool2d_from_maxpool1d(module)
+    for name, child in list(module.named_children()):
+        setattr(module, name, _to_2d(child))
+    return module
+
+
+def _is_planar(module: nn.Module) -> bool:
+    """True for a block whose 2-D twin computes the same thing on [B, C, 1, L]."""
+    if isinstance(module, _PLANAR_BLOCKS + _PLANAR_LEAVES):
+        return not isinstance(module, (nn.ReLU, nn.Identity))  # nothing to gain from wrapping these alone
+    if type(module) is nn.Sequential and len(module):
+        leaves = [m for m in module.modules() if not list(m.children())]
+        return all(isinstance(m, _PLANAR_LEAVES) for m in leaves) and any(isinstance(m, nn.Conv1d) for m in leaves)
+    return False
+
+
+class Planar(nn.Module):
+    """Runs a 2-D block on a 1-D tensor: [B, C, L] -> unsqueeze -> block2d -> squeeze -> [B, C', L']."""
+
+    def __init__(self, block2d: nn.Module) -> None:
+        super().__init__()
+        self.block = block2d
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.block(x.unsqueeze(2)).squeeze(2)
+
+
+class StreamlinedDPAA(nn.Module):
+    """DPAA with the same weights in fewer, cheaper ops: x * (alpha * w_c + beta * w_t).
+
+    fc2 is linear, so fc2(r_avg) + fc2(r_max) is the sum over the two columns of fc2([r_avg | r_max]).
+    """
+
+    def __init__(self, dpaa: DPAA) -> None:
+        super().__init__()
+        self.fc1 = copy.deepcopy(dpaa.fc1)
+        self.fc2 = copy.deepcopy(dpaa.fc2)
+        self.temporal = copy.deepcopy(dpaa.temporal)
+        alpha_beta = torch.softmax(dpaa.fusion_logits.detach(), dim=0)
+        self.alpha, self.beta = float(alpha_beta[0]), float(alpha_beta[1])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        pooled = torch.cat([x.mean(dim=2, keepdim=True), x.amax(dim=2, keepdim=True)], dim=2)  # [B, C, 2]
+        w_c = torch.sigmoid(self.fc2(F.relu(self.fc1(pooled))).sum(dim=2, keepdim=True))  # [B, C, 1]
+        stats_c = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)  # [B, 2, L]
+        w_t = torch.sigmoid(self.temporal(stats_c))  # [B, 1, L]
+        return x * (w_c * self.alpha + w_t * self.beta)
+
+
+def _convert(module: nn.Module) -> nn.Module:
+    if isinstance(module, DPAA):
+        return StreamlinedDPAA(module)
+    if _is_planar(module):
+        return Planar(_to_2d(module))
+    for name, child in list(module.named_children()):
+        setattr(module, name, _convert(child))
+    return module
+
+
+def to_cpu_form(model: nn.Module) -> nn.Module:
+    """The CPU graph form of a TinyIO or R-ResNet (training or deploy form); the input model is untouched."""
+    converted = _convert(copy.deepcopy(model).eval())
+    return converted.eval()
