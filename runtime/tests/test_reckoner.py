@@ -161,9 +161,11 @@ def test_push_many_any_chunking_equals_push(model):
     q[500] *= 1.05
     t[2000:] += 2.0
     rk = DeadReckoner(model, rotor=ROTOR)
+    assert rk.batches_windows  # the conv model is batch-invariant: push_many runs windows in batches
     ref = push_all(rk, t, g, a, q)
     ref_stats = rk.stats.as_dict()
     ref_stats.pop("inference_seconds")
+    assert ref_stats.pop("inference_calls") == ref_stats["inferences"]  # push: one call per window
     assert ref.shape[0] > 300
     rng = np.random.default_rng(0)
     for max_chunk in (1, 7, 64, 1000, 100000):
@@ -172,7 +174,10 @@ def test_push_many_any_chunking_equals_push(model):
         assert np.array_equal(out, ref), max_chunk
         st = rk.stats.as_dict()
         st.pop("inference_seconds")
+        calls = st.pop("inference_calls")
         assert st == ref_stats
+        if max_chunk >= 1000:  # chunks that complete many windows run them together
+            assert calls < st["inferences"] / 10, (max_chunk, calls)
     # mixing push and push_many on one stream
     rk.reset()
     mixed = [rk.push_many(t[:777], g[:777], a[:777], q[:777])]
@@ -503,3 +508,28 @@ def test_constructor_argument_checks(model):
         DeadReckoner(model, threads=0)
     assert DeadReckoner(model, rotor=[2.0, 0, 0, 0]).rotor is None  # identity after normalisation
     assert math.isclose(sum(v * v for v in DeadReckoner(model, rotor=[1.0, 1.0, 0, 0]).rotor), 1.0)
+
+
+def test_push_many_batches_only_batch_invariant_models(tmp_path):
+    """A model that computes a window differently inside a batch is never batched: push_many == push still."""
+    t, g, a, q = stream_data(seconds=30.0, seed=5)
+    nodes = [  # velocity = window mean + 1e-3 * mean over the whole batch: each row depends on the others
+        helper.make_node("ReduceMean", ["imu"], ["m"], axes=[2], keepdims=0),
+        helper.make_node("Slice", ["m", "s0", "s2", "ax1"], ["own"]),
+        helper.make_node("ReduceMean", ["own"], ["bm"], axes=[0], keepdims=1),
+        helper.make_node("Mul", ["bm", "eps"], ["bs"]),
+        helper.make_node("Add", ["own", "bs"], ["velocity"]),
+    ]
+    inits = [numpy_helper.from_array(np.array(v, np.int64), n) for n, v in (("s0", [0]), ("s2", [2]), ("ax1", [1]))]
+    inits.append(numpy_helper.from_array(np.array(1e-3, np.float32), "eps"))
+    path = save_model(nodes, inits, tmp_path / "batch_dependent.onnx", META)
+    rk = DeadReckoner(path, rotor=ROTOR)
+    assert not rk.batches_windows
+    ref = push_all(rk, t, g, a, q)
+    rk.reset()
+    out = rk.push_many(t, g, a, q)
+    assert ref.shape[0] > 500 and np.array_equal(out, ref)
+    assert rk.stats.inference_calls == rk.stats.inferences
+    assert DeadReckoner(make_model(tmp_path / "m.onnx"), max_batch=1).batches_windows is False
+    with pytest.raises(ValueError, match="max_batch"):
+        DeadReckoner(make_model(tmp_path / "m2.onnx"), max_batch=0)

@@ -10,7 +10,10 @@ unit quaternion (w, x, y, z) rotating device -> world):
 4. append it to a one-window ring buffer (float32, preallocated);
 5. once the buffer is full, every ``step`` grid samples run the model on the
    window (batch 1) and integrate: ``p_n = p_{n-1} + v_n * step / rate``,
-   stamped at the time of the window's last grid sample.
+   stamped at the time of the window's last grid sample.  When one
+   ``push_many`` call completes several windows they run as one batch (up to
+   ``max_batch``), which gives the same bits when the model is batch-invariant
+   (checked once when the reckoner is built; otherwise each window runs alone).
 
 :func:`reckon_offline` does the same on whole arrays with all windows in one
 batch; both give the same positions (the arithmetic is the same IEEE
@@ -71,6 +74,7 @@ class ReckonerStats:
     nonfinite_velocity: int = 0  # model outputs that were not finite (not integrated)
     estimates: int = 0
     inference_seconds: float = 0.0  # wall time inside ONNX Runtime (streaming only)
+    inference_calls: int = 0  # ONNX Runtime calls (fewer than inferences when push_many batches windows)
 
     @property
     def dropped(self) -> int:
@@ -236,12 +240,20 @@ class DeadReckoner:
     window) so ONNX Runtime uses the same kernels as the batched
     :func:`reckon_offline` (bit-identical results; ~10-25 % more inference
     time for TinyIO on x86).  No effect on fixed-batch models.
+
+    ``max_batch``: when one ``push_many`` call completes several windows (a
+    phone delivering its sensor FIFO, a replayed file), up to this many run in
+    one ONNX Runtime call, which costs less per window than one call each.
+    Used only if the model gives the same bits for a window alone and inside a
+    batch (checked on random windows when the reckoner is built;
+    :attr:`batches_windows` says whether it does), so ``push_many`` still
+    equals ``push`` sample by sample.  ``max_batch=1`` turns it off.
     """
 
     def __init__(self, model_path, *, step: Optional[int] = None, providers=None, threads: int = 1,
                  window: Optional[int] = None, sample_rate_hz: Optional[float] = None, rotor=None,
                  max_gap_s: float = 0.5, quat_norm_tol: float = 0.1, origin=(0.0, 0.0),
-                 match_offline: bool = False):
+                 match_offline: bool = False, max_batch: int = 32):
         self.session = load_session(model_path, providers=providers, threads=threads)
         self.info: ModelInfo = read_model_info(self.session, window=window, step=step,
                                                sample_rate_hz=sample_rate_hz)
@@ -265,6 +277,13 @@ class DeadReckoner:
         self._inp = np.zeros((nb, 6, W), np.float32)
         self._feed = {self.info.input_name: self._inp}
         self._outs = [self.info.output_name]
+        if int(max_batch) < 1:
+            raise ValueError("max_batch must be >= 1")
+        self._max_batch = int(max_batch) if self.info.batch is None else 1
+        if self._max_batch > 1 and not self._is_batch_invariant():
+            self._max_batch = 1
+        self._batch = np.zeros((max(self._max_batch, 2), 6, W), np.float32)  # >= 2 rows for match_offline
+        self._batch_stamps: list = []
         self._rs = StreamResampler(self.rate)
         self.reset(origin)
 
@@ -301,6 +320,36 @@ class DeadReckoner:
     def stats(self) -> ReckonerStats:
         return self._stats
 
+    @property
+    def batches_windows(self) -> bool:
+        """True when ``push_many`` runs the windows it completes in batches (see ``max_batch``)."""
+        return self._max_batch > 1
+
+    def _is_batch_invariant(self) -> bool:
+        """Does the model give the same bits for each window alone as inside batches of 2, 3, ... max_batch?
+
+        Checked on ``max_batch`` random windows (an empirical check: kernels are chosen by shape, so random
+        values exercise the same code paths as real ones).
+        """
+        rng = np.random.default_rng(0)
+        n = self._max_batch
+        X = rng.normal(size=(n, 6, self.window)).astype(np.float32)
+        X[:, 3:] += np.float32(3.0)  # accel-like offsets, so the probe is not all near zero
+        name, out = self.info.input_name, self._outs
+        alone_rows = 2 if self.match_offline else 1
+        one = np.zeros((alone_rows, 6, self.window), np.float32)
+        alone = []
+        for j in range(n):
+            one[0] = X[j]
+            alone.append(np.array(self.session.run(out, {name: one})[0][0]))
+        alone = np.stack(alone)
+        for k in sorted({min(2, n), min(3, n), max(n // 2, 1), n}):
+            if k < alone_rows:
+                continue
+            if not np.array_equal(np.asarray(self.session.run(out, {name: X[:k]})[0])[:k], alone[:k]):
+                return False
+        return True
+
     # ---------------------------------------------------------------- core
     def _restart_segment(self, t_before: float, t_after: float) -> None:
         st = self._stats
@@ -311,23 +360,57 @@ class DeadReckoner:
         self._pos = 0
         self._countdown = self.window
 
-    def _infer(self, t_stamp: float):
+    def _window_into(self, dst: np.ndarray) -> None:
+        """Copy the ring, oldest sample first, into ``dst`` (6, window)."""
         W = self.window
         h = self._pos  # oldest sample in the ring
-        inp = self._inp
         ring = self._ring
         if h == 0:
-            inp[0] = ring.T
+            dst[:] = ring.T
         else:
-            inp[0, :, :W - h] = ring[h:].T
-            inp[0, :, W - h:] = ring[:h].T
+            dst[:, :W - h] = ring[h:].T
+            dst[:, W - h:] = ring[:h].T
+
+    def _infer(self, t_stamp: float):
+        self._window_into(self._inp[0])
         st = self._stats
         t0 = _time.perf_counter()
         v = self.session.run(self._outs, self._feed)[0]
         st.inference_seconds += _time.perf_counter() - t0
         st.inferences += 1
-        vx = float(v[0, 0])
-        vy = float(v[0, 1])
+        st.inference_calls += 1
+        return self._integrate(float(v[0, 0]), float(v[0, 1]), t_stamp)
+
+    def _queue(self, t_stamp: float, rows: list) -> None:
+        """Keep the current window for the next batched call (push_many only)."""
+        self._window_into(self._batch[len(self._batch_stamps)])
+        self._batch_stamps.append(t_stamp)
+        if len(self._batch_stamps) == self._max_batch:
+            self._flush(rows)
+
+    def _flush(self, rows: list) -> None:
+        """Run the queued windows in one call and integrate them in order."""
+        stamps = self._batch_stamps
+        k = len(stamps)
+        if k == 0:
+            return
+        n = max(k, 2) if self.match_offline else k
+        if n > k:
+            self._batch[k:n] = 0.0
+        st = self._stats
+        t0 = _time.perf_counter()
+        V = self.session.run(self._outs, {self.info.input_name: self._batch[:n]})[0]
+        st.inference_seconds += _time.perf_counter() - t0
+        st.inferences += k
+        st.inference_calls += 1
+        for j in range(k):
+            row = self._integrate(float(V[j, 0]), float(V[j, 1]), stamps[j])
+            if row is not None:
+                rows.append(row)
+        self._batch_stamps = []
+
+    def _integrate(self, vx: float, vy: float, t_stamp: float):
+        st = self._stats
         if not (math.isfinite(vx) and math.isfinite(vy)):
             st.nonfinite_velocity += 1
             return None
@@ -461,9 +544,12 @@ class DeadReckoner:
             i += take
             if self._countdown == 0:
                 self._countdown = self.step
-                row = self._infer(float(tg[i - 1]))
-                if row is not None:
-                    rows.append(row)
+                if self._max_batch > 1:
+                    self._queue(float(tg[i - 1]), rows)
+                else:
+                    row = self._infer(float(tg[i - 1]))
+                    if row is not None:
+                        rows.append(row)
 
     def _process_segment(self, t, gyro, accel, q, rows) -> None:
         if not self._rs.started:
@@ -497,6 +583,7 @@ class DeadReckoner:
             if c < n:
                 self._restart_segment(float(prev[c]), float(t[idx[c]]))
             a = c
+        self._flush(rows)
         self._t_last = float(t[idx[-1]])
         if not rows:
             return _EMPTY
