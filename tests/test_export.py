@@ -286,3 +286,47 @@ def test_the_2d_rewrite_keeps_the_numbers_of_other_layouts(arch):
     assert not any(isinstance(m, (torch.nn.Conv1d, torch.nn.MaxPool1d)) for m in mobile.modules())
     with torch.no_grad():
         assert torch.allclose(mobile(x), deploy(x), atol=1e-5)
+
+
+@pytest.mark.parametrize("layout", ["tinyio-train", "tinyio-deploy", "tinyio-no-dpaa-identity-bn", "r-resnet"])
+def test_the_cpu_graph_form_keeps_the_numbers(layout):
+    """Conv blocks as 2-D twins, DPAA streamlined: same outputs (random BN statistics), no 1-D conv left outside DPAA."""
+    from tinyio_export import RResNet, RResNetConfig, reparameterize
+    from tinyio_export.export.cpu_form import Planar, StreamlinedDPAA, to_cpu_form
+    from tinyio_export.nets.blocks import DPAA
+
+    if layout == "r-resnet":
+        model = RResNet(RResNetConfig(base_width=8, group_sizes=(1, 1), head_transition=4, head_fc=8))
+    elif layout == "tinyio-no-dpaa-identity-bn":
+        model = TinyIO(dataclasses.replace(SMALL, use_dpaa=False, identity_bn=True))
+    else:
+        model = TinyIO(SMALL)
+    model = randomize_batchnorm(model).eval()
+    for m in model.modules():  # alpha != beta, so a swapped fusion weight would show
+        if isinstance(m, DPAA):
+            with torch.no_grad():
+                m.fusion_logits.copy_(torch.tensor([0.7, -0.4]))
+    if layout != "tinyio-train":
+        model = reparameterize(model)
+    x = torch.randn(3, 6, 200, generator=torch.Generator().manual_seed(0)) * 2
+    cpu = to_cpu_form(model)
+    assert any(isinstance(m, Planar) for m in cpu.modules())
+    assert not any(isinstance(m, DPAA) for m in cpu.modules())
+    dpaa_convs = {id(c) for m in cpu.modules() if isinstance(m, StreamlinedDPAA) for c in m.modules()}
+    head_convs = {id(c) for c in cpu.modules() if isinstance(c, torch.nn.Linear)}
+    assert not [m for m in cpu.modules() if isinstance(m, torch.nn.Conv1d) and id(m) not in dpaa_convs | head_convs]
+    with torch.no_grad():
+        ref, got = model(x), cpu(x)
+    assert torch.allclose(got, ref, atol=1e-5 * (1 + float(ref.abs().max())))
+    assert not any(p is q for p in model.parameters() for q in cpu.parameters())  # a copy: the input is untouched
+
+
+def test_the_exported_onnx_runs_its_conv_blocks_as_2d(exported):
+    out = exported[3]
+    model = onnx.load(str(out / "tinyio.onnx"))
+    ranks = {init.name: len(init.dims) for init in model.graph.initializer}
+    conv_ranks = [ranks[n.input[1]] for n in model.graph.node if n.op_type == "Conv"]
+    # RepBlock convs (and the head's transition) are Conv2d (4-D weights); DPAA's small convs stay 1-D
+    assert conv_ranks.count(4) >= 1 + sum(SMALL.stage_depths) + 1 and set(conv_ranks) == {3, 4}
+    report = _entry(read_manifest(out), "onnx")["onnx_export"]
+    assert report["graph_form"] == "cpu" and report["graph_form_max_abs_diff"] < 1e-5
