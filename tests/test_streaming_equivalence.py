@@ -38,3 +38,19 @@ def test_stream_sample_by_sample_equals_offline_batch(exported):
     np.testing.assert_array_equal(streamed[:, 0], offline_t[1:])
     assert np.abs(streamed[:, 1:] - offline[1:]).max() <= 1e-9
     assert np.abs(offline[-1]).max() > 0.01  # it went somewhere: the comparison is not of zeros
+
+
+def test_push_many_batches_the_exported_model_and_gives_the_same_bits(exported):
+    """The exported graph passes the reckoner's batch-invariance check, so push_many runs windows in batches;
+    a phone's 1 s sensor FIFO (20 windows per call) and a whole file in one call equal push sample by sample."""
+    model, rec = exported
+    reckoner = DeadReckoner(model, rotor=rec.rotor)
+    assert reckoner.batches_windows
+    rows = [reckoner.push(rec.t[i], rec.gyro[i], rec.accel[i], rec.game_rv[i]) for i in range(len(rec))]
+    by_sample = np.concatenate([r for r in rows if len(r)])
+    for chunk in (200, len(rec)):
+        reckoner.reset()
+        parts = [reckoner.push_many(rec.t[i:i + chunk], rec.gyro[i:i + chunk], rec.accel[i:i + chunk],
+                                    rec.game_rv[i:i + chunk]) for i in range(0, len(rec), chunk)]
+        assert reckoner.stats.inference_calls < reckoner.stats.inferences / 5
+        np.testing.assert_array_equal(np.concatenate(parts), by_sample)

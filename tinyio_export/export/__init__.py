@@ -399,10 +399,16 @@ class _Exporter:
                            f"ATE {report['ate_change_pct']:+.2f} %, {len(report['excluded_nodes'])} in float"}
 
     def _fp16(self) -> dict:
-        from .onnx import OPSET
         from ..quantize import convert_fp16
+        from .onnx import OPSET, export_onnx
 
-        report = convert_fp16(self._needs_onnx(), self.staging / ARTIFACTS["fp16"]["path"], self.meta["fp16"])
+        self._needs_onnx()  # the base export's failure is reported under fp16 too
+        # from the 1-D conv form: ONNX Runtime's fp16 2-D conv kernels round differently (cpu_form.to_cpu_form)
+        source = self.work / "fp16_source.onnx"
+        source_report = export_onnx(self.deploy, source, self.meta["fp32"], self.ref_x[:8], self.work,
+                                    graph_form="cpu-conv1d")
+        report = convert_fp16(source, self.staging / ARTIFACTS["fp16"]["path"], self.meta["fp16"])
+        report["source_graph_form"] = source_report["graph_form"]
         check, tol = self._fixed_check("fp16")
         return {"check": check, "tolerance": tol, "opset": report.pop("opset", OPSET), "fp16_conversion": report,
                 "_detail": f"max diff {check['max_abs_diff']:.2g}"}

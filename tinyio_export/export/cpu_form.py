@@ -99,17 +99,22 @@ class StreamlinedDPAA(nn.Module):
         return x * (w_c * self.alpha + w_t * self.beta)
 
 
-def _convert(module: nn.Module) -> nn.Module:
+def _convert(module: nn.Module, planar: bool) -> nn.Module:
     if isinstance(module, DPAA):
         return StreamlinedDPAA(module)
-    if _is_planar(module):
+    if planar and _is_planar(module):
         return Planar(_to_2d(module))
     for name, child in list(module.named_children()):
-        setattr(module, name, _convert(child))
+        setattr(module, name, _convert(child, planar))
     return module
 
 
-def to_cpu_form(model: nn.Module) -> nn.Module:
-    """The CPU graph form of a TinyIO or R-ResNet (training or deploy form); the input model is untouched."""
-    converted = _convert(copy.deepcopy(model).eval())
+def to_cpu_form(model: nn.Module, *, planar_convs: bool = True) -> nn.Module:
+    """The CPU graph form of a TinyIO or R-ResNet (training or deploy form); the input model is untouched.
+
+    ``planar_convs=False`` streamlines DPAA only and keeps the 1-D convs: the source of the fp16 file,
+    because ONNX Runtime's float16 2-D conv kernels round differently (measured on the demo checkpoint's
+    -2000 deg/s edge case: max |dv| 0.048 m/s from the 2-D form, 0.011 m/s from the 1-D one).
+    """
+    converted = _convert(copy.deepcopy(model).eval(), planar_convs)
     return converted.eval()

@@ -308,7 +308,7 @@ def channel_means_as_matmul(proto: Any) -> int:
     return count
 
 
-GRAPH_FORMS = ("cpu", "plain")
+GRAPH_FORMS = ("cpu", "cpu-conv1d", "plain")
 
 
 def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
@@ -316,8 +316,8 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     """The fp32 ONNX file of the deploy model with a dynamic batch; returns a report for the manifest.
 
     ``graph_form="cpu"`` (default) writes the CPU graph form of `export.cpu_form` (conv blocks as 2-D
-    convs, DPAA in fewer ops: same numbers, faster in ONNX Runtime); ``"plain"`` the model as torch
-    traces it.
+    convs, DPAA in fewer ops: same numbers, faster in ONNX Runtime); ``"cpu-conv1d"`` the same with the
+    1-D convs kept (the fp16 file's source); ``"plain"`` the model as torch traces it.
     """
     from .cpu_form import to_cpu_form
 
@@ -326,7 +326,7 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     config = deploy.config
     warnings_out: list[str] = []
     example = torch.from_numpy(np.ascontiguousarray(probe[:2], dtype=np.float32))
-    graph_model = to_cpu_form(deploy) if graph_form == "cpu" else deploy
+    graph_model = deploy if graph_form == "plain" else to_cpu_form(deploy, planar_convs=graph_form == "cpu")
     rewrite_diff = 0.0
     if graph_model is not deploy:  # the rewrite must not change the numbers
         with torch.no_grad():
