@@ -23,6 +23,9 @@ import numpy as np
 from tinyio_export.pipeline import median_latency_ms as median_ms
 
 
+ROUNDS = 5  # interleaved measurement rounds per (threads, batch)
+
+
 def ort_runner(path: Path, threads: int):
     import onnxruntime as ort
 
@@ -52,20 +55,24 @@ def torch_runner(path: Path, threads: int, lite: bool):
     return run
 
 
-def export_reference_models(workdir: Path) -> dict[str, Path]:
-    """R-ResNet (deploy form, BN folded) and TinyIO's unfused training form, through the same ONNX exporter."""
+def export_reference_models(workdir: Path, checkpoint: str | None) -> dict[str, Path]:
+    """R-ResNet (deploy form, BN folded) and TinyIO's unfused training form, through the same ONNX exporter
+    (the same CPU graph form as tinyio.onnx); and the deploy model in the plain graph form (as torch traces
+    it), to show what the graph form buys."""
     import torch
 
-    from tinyio_export import RResNet, TinyIO, reparameterize
+    from tinyio_export import RResNet, TinyIO, load_checkpoint, reparameterize
     from tinyio_export.export.onnx import build_metadata, export_onnx
 
     torch.manual_seed(0)
     probe = np.random.default_rng(0).normal(size=(8, 6, 200)).astype(np.float32)
+    trained = load_checkpoint(checkpoint).model.eval()
     out = {}
-    for name, model in (("r-resnet (deploy form)", reparameterize(RResNet().eval())),
-                        ("tinyio train form (unfused)", TinyIO().eval())):
-        path = workdir / (name.split()[0] + ("-train" if "train" in name else "") + ".onnx")
-        export_onnx(model, path, build_metadata(model.config, None), probe, workdir)
+    for name, model, form in (("r-resnet (deploy form)", reparameterize(RResNet().eval()), "cpu"),
+                              ("tinyio train form (unfused)", trained, "cpu"),
+                              ("tinyio deploy, plain graph", reparameterize(trained), "plain")):
+        path = workdir / (name.replace(" ", "_").replace(",", "").replace("(", "").replace(")", "") + ".onnx")
+        export_onnx(model, path, build_metadata(model.config, None), probe, workdir, graph_form=form)
         out[name] = path
     return out
 
@@ -104,6 +111,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--artifacts", default="artifacts", help="a deploy/export output folder (with manifest.json)")
     parser.add_argument("--runs", type=int, default=200)
+    parser.add_argument("--checkpoint", default=None,
+                        help="trained checkpoint for the unfused and plain-graph rows (default: the bundled one)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     directory = Path(args.artifacts)
@@ -117,25 +126,31 @@ def main() -> int:
 
     candidates = [(e["name"], directory / e["path"], e["runtime"], e.get("batch")) for e in manifest["artifacts"]]
     with tempfile.TemporaryDirectory() as tmp:
-        for name, path in export_reference_models(Path(tmp)).items():
+        for name, path in export_reference_models(Path(tmp), args.checkpoint).items():
             candidates.append((name, path, "onnxruntime", "dynamic"))
         rows = []
-        for name, path, runtime, batch in candidates:
-            for threads in (1, 2):
+        for threads in (1, 2):
+            runners = {}
+            for name, path, runtime, batch in candidates:
                 if runtime == "onnxruntime":
-                    run = ort_runner(path, threads)
+                    runners[name] = (ort_runner(path, threads), batch, runtime, path)
                 elif runtime in ("torch.jit", "torch.lite"):
-                    run = torch_runner(path, threads, lite=runtime == "torch.lite")
-                else:
-                    continue
-                for b in (1, 64):
-                    if b > 1 and batch == 1:
-                        continue
-                    x = np.random.default_rng(1).normal(size=(b, 6, 200)).astype(np.float32)
-                    ms = median_ms(run, x, args.runs if b == 1 else max(10, args.runs // 10))
-                    rows.append({"artifact": name, "runtime": runtime, "threads": threads, "batch": b, "ms": ms,
+                    runners[name] = (torch_runner(path, threads, lite=runtime == "torch.lite"), batch, runtime, path)
+            for b in (1, 64):
+                x = np.random.default_rng(1).normal(size=(b, 6, 200)).astype(np.float32)
+                x[:, 5] += 9.81
+                eligible = {n: r for n, r in runners.items() if not (b > 1 and r[1] == 1)}
+                samples: dict[str, list[float]] = {n: [] for n in eligible}
+                runs = args.runs if b == 1 else max(10, args.runs // 10)
+                # interleaved rounds: on a shared VM, load changes over a run; every artifact sees the same
+                for _ in range(ROUNDS):
+                    for n, (run, *_rest) in eligible.items():
+                        samples[n].append(median_ms(run, x, max(1, runs // ROUNDS), warmup=2))
+                for n, (run, batch, runtime, path) in eligible.items():
+                    ms = float(np.median(samples[n]))
+                    rows.append({"artifact": n, "runtime": runtime, "threads": threads, "batch": b, "ms": ms,
                                  "size_mb": path.stat().st_size / 2**20})
-                    print(f"  {name:30s} threads {threads} batch {b:3d}: {ms:8.3f} ms", flush=True)
+                    print(f"  {n:30s} threads {threads} batch {b:3d}: {ms:8.3f} ms", flush=True)
     base = {(r["threads"], r["batch"]): r["ms"] for r in rows if r["artifact"].startswith("r-resnet")}
     fp32 = {(r["threads"], r["batch"]): r["ms"] for r in rows if r["artifact"] == "onnx"}
     print("\nlatency (ms, median) and ratio to R-ResNet at the same threads and batch")
@@ -146,6 +161,23 @@ def main() -> int:
         ratio = mine[(1, 1)]["ms"] / base[(1, 1)] if (1, 1) in mine and (1, 1) in base else float("nan")
         size = next(iter(mine.values()))["size_mb"]
         print(f"{name:30s} {size:8.2f} {' '.join(cells)} {ratio:12.3f}")
+
+    ms = {(r["artifact"], r["threads"], r["batch"]): r["ms"] for r in rows}
+    size = {r["artifact"]: r["size_mb"] for r in rows}
+    print("\ntargets (one thread; ratios of median latencies measured above)")
+    checks = [("deploy fp32 / unfused training form <= 0.7", "onnx", "tinyio train form (unfused)", 0.7),
+              ("deploy fp32 / R-ResNet <= 0.8", "onnx", "r-resnet (deploy form)", 0.8),
+              ("int8 / deploy fp32 <= 0.5", "int8", "onnx", 0.5)]
+    for label, num, den, limit in checks:
+        cells = []
+        for b in (1, 64):
+            if (num, 1, b) in ms and (den, 1, b) in ms:
+                r = ms[(num, 1, b)] / ms[(den, 1, b)]
+                cells.append(f"batch {b}: {r:.2f} ({'met' if r <= limit else 'missed'})")
+        print(f"  {label:45s} " + ", ".join(cells))
+    if "int8" in size and "onnx" in size:
+        r = size["int8"] / size["onnx"]
+        print(f"  {'int8 / deploy fp32 file size <= 0.3':45s} {r:.2f} ({'met' if r <= 0.3 else 'missed'})")
 
     from tinyio_export import TinyIO, reparameterize
     from tinyio_export.profile import profile_model

@@ -35,6 +35,9 @@ def machine_description() -> dict[str, Any]:
             "onnxruntime": onnxruntime.__version__, "platform": platform.platform()}
 
 
+REFERENCE_RUNNER = "train form (torch)"
+
+
 def median_latency_ms(run, x: np.ndarray, runs: int = 30, warmup: int = 3) -> float:
     """Median wall time of run(x) in milliseconds."""
     for _ in range(warmup):
@@ -45,6 +48,27 @@ def median_latency_ms(run, x: np.ndarray, runs: int = 30, warmup: int = 3) -> fl
         run(x)
         times.append(time.perf_counter() - start)
     return 1e3 * float(np.median(times))
+
+
+def interleaved_latency_ms(runners: dict[str, Any], x: np.ndarray, rounds: int = 5, runs: int = 10,
+                           warmup: int = 10) -> dict[str, float]:
+    """Median latency (ms) of each runner, measured in interleaved rounds.
+
+    On a shared 2-core machine the load changes during a measurement (the first model timed after
+    the export and verify steps read up to 3 x slower than the same file timed later), so every
+    runner is timed a little in each round and sees the same conditions.
+    """
+    for run in runners.values():
+        for _ in range(warmup):
+            run(x)
+    samples: dict[str, list[float]] = {name: [] for name in runners}
+    for _ in range(rounds):
+        for name, run in runners.items():
+            for _ in range(runs):
+                start = time.perf_counter()
+                run(x)
+                samples[name].append(time.perf_counter() - start)
+    return {name: 1e3 * float(np.median(t)) for name, t in samples.items()}
 
 
 def _crop_recording(rec: Any, seconds: float) -> Any:
@@ -179,9 +203,10 @@ def deploy(
     x1 = np.zeros((1, ckpt.config.in_channels, ckpt.config.window), np.float32)
     step_seconds = 10 / 200.0
     with step("latency, batch 1, one thread") as note:
-        latencies = {e["name"]: median_latency_ms(load_runner(e, out), x1) for e in manifest["artifacts"]}
         ref_predict = torch_predictor(ckpt.model)
-        ref_latency = median_latency_ms(ref_predict, x1)
+        runners = {e["name"]: load_runner(e, out) for e in manifest["artifacts"]}
+        latencies = interleaved_latency_ms({**runners, REFERENCE_RUNNER: ref_predict}, x1)
+        ref_latency = latencies.pop(REFERENCE_RUNNER)
     done(note, "latency")
 
     from .report import write_report
