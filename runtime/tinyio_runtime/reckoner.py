@@ -299,6 +299,7 @@ class DeadReckoner:
         self._ring[:] = 0.0
         self._pos = 0
         self._countdown = self.window
+        self._batch_stamps = []
         self._stats = ReckonerStats()
 
     @property
@@ -394,6 +395,7 @@ class DeadReckoner:
         k = len(stamps)
         if k == 0:
             return
+        self._batch_stamps = []  # taken now: an ONNX Runtime error must not leave them to run again
         n = max(k, 2) if self.match_offline else k
         if n > k:
             self._batch[k:n] = 0.0
@@ -407,7 +409,6 @@ class DeadReckoner:
             row = self._integrate(float(V[j, 0]), float(V[j, 1]), stamps[j])
             if row is not None:
                 rows.append(row)
-        self._batch_stamps = []
 
     def _integrate(self, vx: float, vy: float, t_stamp: float):
         st = self._stats
