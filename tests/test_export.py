@@ -288,11 +288,13 @@ def test_the_2d_rewrite_keeps_the_numbers_of_other_layouts(arch):
         assert torch.allclose(mobile(x), deploy(x), atol=1e-5)
 
 
+@pytest.mark.parametrize("planar_attention", [False, True], ids=["dpaa-1d", "dpaa-planar"])
 @pytest.mark.parametrize("layout", ["tinyio-train", "tinyio-deploy", "tinyio-no-dpaa-identity-bn", "r-resnet"])
-def test_the_cpu_graph_form_keeps_the_numbers(layout):
-    """Conv blocks as 2-D twins, DPAA streamlined: same outputs (random BN statistics), no 1-D conv left outside DPAA."""
+def test_the_cpu_graph_form_keeps_the_numbers(layout, planar_attention):
+    """Conv blocks as 2-D twins, DPAA streamlined (in 1-D or 2-D): same outputs (random BN statistics), no
+    1-D conv left outside DPAA, and none at all when DPAA is planar too."""
     from tinyio_export import RResNet, RResNetConfig, reparameterize
-    from tinyio_export.export.cpu_form import Planar, StreamlinedDPAA, to_cpu_form
+    from tinyio_export.export.cpu_form import Planar, PlanarDPAA, StreamlinedDPAA, to_cpu_form
     from tinyio_export.nets.blocks import DPAA
 
     if layout == "r-resnet":
@@ -309,12 +311,19 @@ def test_the_cpu_graph_form_keeps_the_numbers(layout):
     if layout != "tinyio-train":
         model = reparameterize(model)
     x = torch.randn(3, 6, 200, generator=torch.Generator().manual_seed(0)) * 2
-    cpu = to_cpu_form(model)
+    cpu = to_cpu_form(model, planar_attention=planar_attention)
     assert any(isinstance(m, Planar) for m in cpu.modules())
     assert not any(isinstance(m, DPAA) for m in cpu.modules())
     dpaa_convs = {id(c) for m in cpu.modules() if isinstance(m, StreamlinedDPAA) for c in m.modules()}
     head_convs = {id(c) for c in cpu.modules() if isinstance(c, torch.nn.Linear)}
     assert not [m for m in cpu.modules() if isinstance(m, torch.nn.Conv1d) and id(m) not in dpaa_convs | head_convs]
+    if planar_attention:
+        assert not dpaa_convs and not any(isinstance(m, torch.nn.Conv1d) for m in cpu.modules())
+        if layout in ("tinyio-train", "tinyio-deploy"):
+            planar_dpaa = [m for m in cpu.modules() if isinstance(m, PlanarDPAA)]
+            assert len(planar_dpaa) == sum(SMALL.stage_depths)
+            # all the stages are one 2-D region: no squeeze / unsqueeze between blocks
+            assert isinstance(cpu.stages, Planar) and not any(isinstance(m, Planar) for m in cpu.stages.block.modules())
     with torch.no_grad():
         ref, got = model(x), cpu(x)
     assert torch.allclose(got, ref, atol=1e-5 * (1 + float(ref.abs().max())))
@@ -330,3 +339,42 @@ def test_the_exported_onnx_runs_its_conv_blocks_as_2d(exported):
     assert conv_ranks.count(4) >= 1 + sum(SMALL.stage_depths) + 1 and set(conv_ranks) == {3, 4}
     report = _entry(read_manifest(out), "onnx")["onnx_export"]
     assert report["graph_form"] == "cpu" and report["graph_form_max_abs_diff"] < 1e-5
+
+
+def _ort_optimized_ops(path, tmp_path):
+    """Op types of the graph ONNX Runtime runs (CPU provider, all optimizations), as a Counter."""
+    import collections
+
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.optimized_model_filepath = str(tmp_path / "optimized.onnx")
+    so.log_severity_level = 3
+    ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    return collections.Counter(n.op_type for n in onnx.load(so.optimized_model_filepath).graph.node)
+
+
+def test_int8_is_quantized_from_the_planar_form(exported, tmp_path):
+    """The int8 file comes from the planar CPU form: DPAA in 2-D, its channel means as 1x1 convs that are
+    quantized, ONNX Runtime's NHWC int8 layout kept through DPAA (the old 1-D form cost two Transposes
+    per block), and the same bits at every batch size (what the reckoner's batching needs)."""
+    *_, out, manifest = exported
+    q = _entry(manifest, "int8")["quantization"]
+    assert q["source_graph_form"] == "cpu-planar"
+    path = out / "tinyio.int8.onnx"
+    nodes = onnx.load(str(path)).graph.node
+    blocks = sum(SMALL.stage_depths)
+    assert sum(n.op_type == "Conv" and n.name.startswith("channel_mean_conv_") for n in nodes) == blocks
+    assert not any(n.op_type == "MatMul" for n in nodes)
+    assert not any(n.startswith("channel_mean") for n in q["always_float"])
+    ops = _ort_optimized_ops(path, tmp_path)
+    assert ops["QLinearConv"] >= 5 * blocks  # per LIOB: rep, fc1, fc2, channel mean, temporal
+    assert ops["Transpose"] <= 4, ops
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(5).normal(size=(7, 6, 200)).astype(np.float32) * 2
+    together = session.run(None, {"imu": x})[0]
+    alone = np.concatenate([session.run(None, {"imu": x[i:i + 1]})[0] for i in range(len(x))])
+    assert np.array_equal(together, alone)

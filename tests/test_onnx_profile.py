@@ -14,14 +14,15 @@ from conftest import randomize_batchnorm
 from test_export import small_export
 
 
-@pytest.fixture(scope="module")
-def default_onnx(tmp_path_factory):
-    """The paper's default layout (random weights, randomized BN) exported as the export command does."""
+@pytest.fixture(scope="module", params=["cpu", "cpu-planar"])
+def default_onnx(tmp_path_factory, request):
+    """The paper's default layout (random weights, randomized BN) exported as the export command does:
+    in the fp32 file's graph form and in the int8 source's planar one."""
     tmp = tmp_path_factory.mktemp("default")
     deploy = reparameterize(randomize_batchnorm(TinyIO()).eval())
     probe = np.random.default_rng(0).normal(size=(4, 6, 200)).astype(np.float32)
     path = tmp / "tinyio.onnx"
-    export_onnx(deploy, path, build_metadata(deploy.config, "0" * 64), probe, tmp)
+    export_onnx(deploy, path, build_metadata(deploy.config, "0" * 64), probe, tmp, graph_form=request.param)
     return deploy, path
 
 

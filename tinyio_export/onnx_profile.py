@@ -5,7 +5,7 @@ Counted on the ONNX graph with shapes inferred at batch 1 (the torch profile's i
 * MACs: Conv (output elements x C_in/groups x kernel), Gemm and MatMul (output elements x the
   contracted length), bias excluded. FLOPs (thop-style) = MACs + BatchNormalization 4 per output
   element + the temporal pools: a ReduceMean/ReduceMax over the last axis (time) of a [B, C, L]
-  tensor with keepdims, or a pool whose window spans the whole last axis and nothing else (the
+  (or planar [B, C, 1, L]) tensor with keepdims, or a pool whose window spans the whole last axis and nothing else (the
   mobile graph's Average/MaxPool over (1, L)), counts (L + 1) per output element, as thop counts
   the adaptive pools the paper uses. Everything else (ReLU, MaxPool, Sigmoid, Add/Mul, the channel
   mean/max, Reshape, Q/DQ, Cast) is 0.
@@ -149,7 +149,9 @@ def _temporal_pool_flops(node: Any, graph: _Graph) -> int:
     length = shape_in[-1]
     if node.op_type in ("ReduceMean", "ReduceMax"):
         axes = _reduce_axes(node, graph)
-        if len(shape_in) == 3 and axes is not None and [a % 3 for a in axes] == [2] and _attr(node, "keepdims", 1):
+        rank = len(shape_in)
+        planar = rank == 3 or (rank == 4 and shape_in[2] == 1)  # [B, C, L] or the planar [B, C, 1, L]
+        if planar and axes is not None and [a % rank for a in axes] == [rank - 1] and _attr(node, "keepdims", 1):
             return (length + 1) * out
         return 0
     if node.op_type in _POOLS and len(shape_in) >= 3:
@@ -174,6 +176,8 @@ def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
     for node in graph.model.graph.node:
         op = node.op_type
         out = graph.numel(node.output[0]) if node.output else None
+        if op in ("Conv", "MatMul") and node.name.startswith(CHANNEL_MEAN_PREFIX):
+            continue  # DPAA's channel mean written as a MatMul / 1x1 Conv (export.onnx): a reduction, 0 as in torch
         if op in ("Conv", "ConvTranspose"):
             w = graph.shape(node.input[1])
             ref = out if op == "Conv" else graph.numel(node.input[0])
@@ -182,8 +186,6 @@ def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
                 continue
             m = ref * int(np.prod(w[1:]))
             macs, flops = macs + m, flops + m
-        elif op == "MatMul" and node.name.startswith(CHANNEL_MEAN_PREFIX):
-            continue  # DPAA's channel mean written as a MatMul (export.onnx): a reduction, 0 as in torch
         elif op in ("Gemm", "MatMul"):
             a = graph.shape(node.input[0])
             if a is None or out is None:

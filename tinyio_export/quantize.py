@@ -174,7 +174,7 @@ def always_float_nodes(path: Path) -> list[str]:
     for node in graph.node:  # topological order: views of views are found in one pass
         if node.op_type in _SHAPE_ONLY_OPS and node.input and node.input[0] in raw_input:
             raw_input.update(node.output)
-    return [n.name for n in graph.node if n.name.startswith(CHANNEL_MEAN_PREFIX)
+    return [n.name for n in graph.node if (n.op_type == "MatMul" and n.name.startswith(CHANNEL_MEAN_PREFIX))
             or (n.op_type not in _SHAPE_ONLY_OPS and raw_input & set(n.input))]
 
 
@@ -401,11 +401,14 @@ def _change_pct(value: float, reference: float) -> float:
 def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_fn: AteFn, workdir: Path,
                   metadata: Mapping[str, str], activation_types: Sequence[str] = ACTIVATION_TYPES,
                   methods: Sequence[str] = METHODS, tolerance_pct: float = 5.0, max_excluded: int | None = 64,
-                  latency_runs: int = 300, debug_windows: int = 32,
+                  latency_runs: int = 300, debug_windows: int = 32, reference_path: Path | None = None,
                   log: Callable[[str], None] | None = None) -> dict[str, Any]:
     """The int8 search (module docstring); writes `out_path` only when the ATE criterion is met.
 
-    Returns the manifest's `quantization` report; `criterion.met` says whether `out_path` was written.
+    `float_path` is the graph that gets quantized; `reference_path` (default: the same file) the fp32
+    file the int8 one stands beside, whose latency and ATE are the baselines (the export quantizes the
+    planar CPU form and ships the other one as fp32). Returns the manifest's `quantization` report;
+    `criterion.met` says whether `out_path` was written.
     """
     import onnx
 
@@ -423,13 +426,14 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
     for act in activation_types:
         candidates[act] = quantize_qdq(pre, workdir / f"int8-{act}-MinMax.onnx", windows, activation_type=act,
                                        method="MinMax", cache_dir=workdir)
-    latency = compare_latency({"fp32": float_path, **candidates}, runs=latency_runs,
+    reference_path = Path(reference_path) if reference_path is not None else float_path
+    latency = compare_latency({"fp32": reference_path, **candidates}, runs=latency_runs,
                               window=windows.shape[2], channels=windows.shape[1])
     act_type = min(activation_types, key=lambda a: latency[a]["median_ms"])
     say(f"activation type {act_type}: " + ", ".join(f"{k} {v['median_ms']:.2f} ms" for k, v in latency.items()))
 
     # 3. calibration method, by ATE
-    float_ate = float(ate_fn(float_path))
+    float_ate = float(ate_fn(reference_path))
     limit = float_ate * (1 + tolerance_pct / 100.0)
     tried = []
     for method in methods:

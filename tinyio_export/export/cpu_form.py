@@ -17,8 +17,14 @@ So `to_cpu_form` returns a copy in which
   instead of four multiplies and an add) with one pass of the shared MLP over ``[avg | max]``.
 
 The result equals the input model up to float rounding (checked at export); the file contract (imu
-[batch, 6, window] -> velocity [batch, 2]) and every parameter are unchanged, and DPAA stays in 1-D so
-its channel mean still becomes the batch-invariant MatMul of `export.onnx`.
+[batch, 6, window] -> velocity [batch, 2]) and every parameter are unchanged. DPAA stays in 1-D, where
+its channel mean becomes the batch-invariant MatMul of `export.onnx`.
+
+``planar_attention=True`` also runs DPAA on [B, C, 1, L] (`PlanarDPAA`), so that a whole stage is one 2-D
+region. It is the int8 file's source: ONNX Runtime runs quantized convs in NHWC, and each 1-D DPAA
+between them cost a pair of layout Transposes (87 in the int8 graph); measured on the demo checkpoint
+(docs/performance.md) the planar int8 graph is faster at every batch size, while the fp32 graph is
+not (the fp32 planar form measured 3-7 % slower), so the fp32 file keeps DPAA in 1-D.
 """
 from __future__ import annotations
 
@@ -28,7 +34,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ..nets.blocks import DPAA, RepBlock
+from ..nets.blocks import DPAA, LIOB, RepBlock
 from ..nets.rresnet import BasicBlock1D
 from .mobile import conv2d_from_conv1d, maxpool2d_from_maxpool1d
 
@@ -45,6 +51,8 @@ def batchnorm2d_from_batchnorm1d(bn: nn.BatchNorm1d) -> nn.BatchNorm2d:
 
 
 def _to_2d(module: nn.Module) -> nn.Module:
+    if isinstance(module, DPAA):
+        return PlanarDPAA(module)
     if isinstance(module, nn.Conv1d):
         return conv2d_from_conv1d(module)
     if isinstance(module, nn.BatchNorm1d):
@@ -56,13 +64,25 @@ def _to_2d(module: nn.Module) -> nn.Module:
     return module
 
 
-def _is_planar(module: nn.Module) -> bool:
-    """True for a block whose 2-D twin computes the same thing on [B, C, 1, L]."""
-    if isinstance(module, _PLANAR_BLOCKS + _PLANAR_LEAVES):
+def _leaves(module: nn.Module) -> list[nn.Module]:
+    """The modules below `module` that are leaves for the planar rewrite (a DPAA is one leaf)."""
+    if isinstance(module, DPAA) or not list(module.children()):
+        return [module]
+    return [leaf for child in module.children() for leaf in _leaves(child)]
+
+
+def _is_planar(module: nn.Module, attention: bool) -> bool:
+    """True for a block whose 2-D twin computes the same thing on [B, C, 1, L].
+
+    With `attention`, DPAA counts as planar too, so a LIOB or a whole stage becomes one 2-D region.
+    """
+    blocks = _PLANAR_BLOCKS + ((DPAA, LIOB) if attention else ())
+    leaf_types = _PLANAR_LEAVES + ((DPAA,) if attention else ())
+    if isinstance(module, blocks + _PLANAR_LEAVES):
         return not isinstance(module, (nn.ReLU, nn.Identity))  # nothing to gain from wrapping these alone
     if type(module) is nn.Sequential and len(module):
-        leaves = [m for m in module.modules() if not list(m.children())]
-        return all(isinstance(m, _PLANAR_LEAVES) for m in leaves) and any(isinstance(m, nn.Conv1d) for m in leaves)
+        leaves = _leaves(module)
+        return all(isinstance(m, leaf_types) for m in leaves) and any(isinstance(m, (nn.Conv1d, DPAA)) for m in leaves)
     return False
 
 
@@ -99,22 +119,44 @@ class StreamlinedDPAA(nn.Module):
         return x * (w_c * self.alpha + w_t * self.beta)
 
 
-def _convert(module: nn.Module, planar: bool) -> nn.Module:
+class PlanarDPAA(nn.Module):
+    """StreamlinedDPAA on [B, C, 1, L] tensors: the same weights as 2-D convs, the same ops otherwise."""
+
+    def __init__(self, dpaa: DPAA) -> None:
+        super().__init__()
+        self.fc1 = conv2d_from_conv1d(dpaa.fc1)
+        self.fc2 = conv2d_from_conv1d(dpaa.fc2)
+        self.temporal = conv2d_from_conv1d(dpaa.temporal)
+        alpha_beta = torch.softmax(dpaa.fusion_logits.detach(), dim=0)
+        self.alpha, self.beta = float(alpha_beta[0]), float(alpha_beta[1])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        pooled = torch.cat([x.mean(dim=3, keepdim=True), x.amax(dim=3, keepdim=True)], dim=3)  # [B, C, 1, 2]
+        w_c = torch.sigmoid(self.fc2(F.relu(self.fc1(pooled))).sum(dim=3, keepdim=True))  # [B, C, 1, 1]
+        stats_c = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)  # [B, 2, 1, L]
+        w_t = torch.sigmoid(self.temporal(stats_c))  # [B, 1, 1, L]
+        return x * (w_c * self.alpha + w_t * self.beta)
+
+
+def _convert(module: nn.Module, planar: bool, attention: bool) -> nn.Module:
+    if planar and _is_planar(module, attention):
+        return Planar(_to_2d(module))
     if isinstance(module, DPAA):
         return StreamlinedDPAA(module)
-    if planar and _is_planar(module):
-        return Planar(_to_2d(module))
     for name, child in list(module.named_children()):
-        setattr(module, name, _convert(child, planar))
+        setattr(module, name, _convert(child, planar, attention))
     return module
 
 
-def to_cpu_form(model: nn.Module, *, planar_convs: bool = True) -> nn.Module:
+def to_cpu_form(model: nn.Module, *, planar_convs: bool = True, planar_attention: bool = False) -> nn.Module:
     """The CPU graph form of a TinyIO or R-ResNet (training or deploy form); the input model is untouched.
 
     ``planar_convs=False`` streamlines DPAA only and keeps the 1-D convs: the source of the fp16 file,
     because ONNX Runtime's float16 2-D conv kernels round differently (measured on the demo checkpoint's
     -2000 deg/s edge case: max |dv| 0.048 m/s from the 2-D form, 0.011 m/s from the 1-D one).
+    ``planar_attention=True`` (with planar convs) runs DPAA in 2-D as well: the int8 file's source.
     """
-    converted = _convert(copy.deepcopy(model).eval(), planar_convs)
+    if planar_attention and not planar_convs:
+        raise ValueError("planar_attention needs planar_convs")
+    converted = _convert(copy.deepcopy(model).eval(), planar_convs, planar_attention)
     return converted.eval()

@@ -260,17 +260,19 @@ def finish_onnx(proto: Any, path: Path, metadata: Mapping[str, str], *, opset: i
     return {"opset": opset, "nodes": len(proto.graph.node)}
 
 
-CHANNEL_MEAN_PREFIX = "channel_mean_matmul"
+CHANNEL_MEAN_PREFIX = "channel_mean"
 
 
 def channel_means_as_matmul(proto: Any) -> int:
-    """Rewrite each ReduceMean over axis 1 (keepdims) of a [B, C, L] tensor as MatMul(ones(1, C) / C, x).
+    """Rewrite each ReduceMean over the channel axis (keepdims) as a product with a constant 1/C row.
 
     ONNX Runtime's CPU ReduceMean over the channel axis sums in another order at batch 1 than at batch N
     (1 ulp on ~10 % of DPAA's outputs), so a phone's stream (batch 1) and the offline path (one batch)
-    drift apart by ~1e-8 m; a MatMul with a constant row gives the same bits at every batch size. The nodes
-    are named `channel_mean_matmul_*`: the profiler counts them as the mean they are, int8 keeps them float.
-    Returns the number of nodes rewritten.
+    drift apart by ~1e-8 m; a product with a constant gives the same bits at every batch size. A [B, C, L]
+    input becomes MatMul(ones(1, C) / C, x) (`channel_mean_matmul_*`, kept float by int8), a [B, C, 1, L]
+    one (the planar int8 source) a 1x1 Conv with weight 1/C and no bias (`channel_mean_conv_*`, which int8
+    quantizes like the convs around it). The profiler counts both as the mean they are. Returns the number
+    of nodes rewritten.
     """
     import onnx
     from onnx import helper, numpy_helper
@@ -284,18 +286,24 @@ def channel_means_as_matmul(proto: Any) -> int:
     nodes, count = [], 0
     for node in proto.graph.node:
         shape = shapes.get(node.input[0]) if node.input else None
-        if node.op_type == "ReduceMean" and shape is not None and len(shape) == 3 and shape[1]:
+        if node.op_type == "ReduceMean" and shape is not None and len(shape) in (3, 4) and shape[1]:
             attrs = {a.name: helper.get_attribute_value(a) for a in node.attribute}
             axes = attrs.get("axes")
             if axes is None and len(node.input) > 1 and node.input[1] in consts:
                 axes = consts[node.input[1]].tolist()
-            if list(np.atleast_1d(axes)) in ([1], [-2]) and attrs.get("keepdims", 1) == 1:
+            if list(np.atleast_1d(axes)) in ([1], [1 - len(shape)]) and attrs.get("keepdims", 1) == 1:
                 channels = int(shape[1])
-                weight = f"{CHANNEL_MEAN_PREFIX}_{count}_weight"
-                proto.graph.initializer.append(
-                    numpy_helper.from_array(np.full((1, channels), 1.0 / channels, np.float32), weight))
-                nodes.append(helper.make_node("MatMul", [weight, node.input[0]], list(node.output),
-                                              name=f"{CHANNEL_MEAN_PREFIX}_{count}"))
+                if len(shape) == 3:
+                    name = f"{CHANNEL_MEAN_PREFIX}_matmul_{count}"
+                    weight = np.full((1, channels), 1.0 / channels, np.float32)
+                    new = helper.make_node("MatMul", [f"{name}_weight", node.input[0]], list(node.output), name=name)
+                else:
+                    name = f"{CHANNEL_MEAN_PREFIX}_conv_{count}"
+                    weight = np.full((1, channels, 1, 1), 1.0 / channels, np.float32)
+                    new = helper.make_node("Conv", [node.input[0], f"{name}_weight"], list(node.output), name=name,
+                                           kernel_shape=[1, 1])
+                proto.graph.initializer.append(numpy_helper.from_array(weight, f"{name}_weight"))
+                nodes.append(new)
                 count += 1
                 continue
         nodes.append(node)
@@ -308,7 +316,7 @@ def channel_means_as_matmul(proto: Any) -> int:
     return count
 
 
-GRAPH_FORMS = ("cpu", "cpu-conv1d", "plain")
+GRAPH_FORMS = ("cpu", "cpu-planar", "cpu-conv1d", "plain")
 
 
 def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
@@ -316,8 +324,9 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     """The fp32 ONNX file of the deploy model with a dynamic batch; returns a report for the manifest.
 
     ``graph_form="cpu"`` (default) writes the CPU graph form of `export.cpu_form` (conv blocks as 2-D
-    convs, DPAA in fewer ops: same numbers, faster in ONNX Runtime); ``"cpu-conv1d"`` the same with the
-    1-D convs kept (the fp16 file's source); ``"plain"`` the model as torch traces it.
+    convs, DPAA in fewer ops: same numbers, faster in ONNX Runtime); ``"cpu-planar"`` the same with DPAA
+    in 2-D too (the int8 file's source); ``"cpu-conv1d"`` the same with the 1-D convs kept (the fp16
+    file's source); ``"plain"`` the model as torch traces it.
     """
     from .cpu_form import to_cpu_form
 
@@ -326,7 +335,8 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     config = deploy.config
     warnings_out: list[str] = []
     example = torch.from_numpy(np.ascontiguousarray(probe[:2], dtype=np.float32))
-    graph_model = deploy if graph_form == "plain" else to_cpu_form(deploy, planar_convs=graph_form == "cpu")
+    graph_model = deploy if graph_form == "plain" else to_cpu_form(
+        deploy, planar_convs=graph_form in ("cpu", "cpu-planar"), planar_attention=graph_form == "cpu-planar")
     rewrite_diff = 0.0
     if graph_model is not deploy:  # the rewrite must not change the numbers
         with torch.no_grad():
