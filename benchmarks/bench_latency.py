@@ -1,11 +1,12 @@
 """Latency of every exported artifact beside R-ResNet and the unfused training form, and the MAC rate.
 
-    python benchmarks/bench_latency.py [--artifacts artifacts] [--runs 200]
+    python benchmarks/bench_latency.py [--artifacts artifacts] [--runs 200] [--rounds 9]
 
 Prints, measured in one run on this machine: median latency (ms) at batch 1 and 64 with one and two
 threads for each artifact of a deploy/export folder (run `tinyio-export deploy` first), for R-ResNet and
 for the training-form TinyIO (three branches + BN, not fused) exported to ONNX the same way, each as a
-ratio to R-ResNet; file sizes; and the deploy model's achieved multiply-accumulate rate against this
+ratio to R-ResNet; file sizes; the targets' ratios, each also per round (paired: both models timed in the
+same round, so load drifting over the run cancels) as median [min, max]; and the deploy model's achieved multiply-accumulate rate against this
 CPU's peak (nominal AVX-512 FMA peak, and a measured large-SGEMM rate). Not a test: figures, no asserts.
 """
 from __future__ import annotations
@@ -23,7 +24,7 @@ import numpy as np
 from tinyio_export.pipeline import median_latency_ms as median_ms
 
 
-ROUNDS = 5  # interleaved measurement rounds per (threads, batch)
+ROUNDS = 9  # interleaved measurement rounds per (threads, batch), default of --rounds
 
 
 def ort_runner(path: Path, threads: int):
@@ -110,7 +111,8 @@ def sgemm_gmacs(threads: int) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--artifacts", default="artifacts", help="a deploy/export output folder (with manifest.json)")
-    parser.add_argument("--runs", type=int, default=200)
+    parser.add_argument("--runs", type=int, default=200, help="runs per model at batch 1, over all rounds (default 200)")
+    parser.add_argument("--rounds", type=int, default=ROUNDS, help=f"interleaved rounds (default {ROUNDS})")
     parser.add_argument("--checkpoint", default=None,
                         help="trained checkpoint for the unfused and plain-graph rows (default: the bundled one)")
     parser.add_argument("--json", action="store_true")
@@ -143,13 +145,13 @@ def main() -> int:
                 samples: dict[str, list[float]] = {n: [] for n in eligible}
                 runs = args.runs if b == 1 else max(10, args.runs // 10)
                 # interleaved rounds: on a shared VM, load changes over a run; every artifact sees the same
-                for _ in range(ROUNDS):
+                for _ in range(args.rounds):
                     for n, (run, *_rest) in eligible.items():
-                        samples[n].append(median_ms(run, x, max(1, runs // ROUNDS), warmup=2))
+                        samples[n].append(median_ms(run, x, max(1, runs // args.rounds), warmup=2))
                 for n, (run, batch, runtime, path) in eligible.items():
                     ms = float(np.median(samples[n]))
                     rows.append({"artifact": n, "runtime": runtime, "threads": threads, "batch": b, "ms": ms,
-                                 "size_mb": path.stat().st_size / 2**20})
+                                 "rounds_ms": samples[n], "size_mb": path.stat().st_size / 2**20})
                     print(f"  {n:30s} threads {threads} batch {b:3d}: {ms:8.3f} ms", flush=True)
     base = {(r["threads"], r["batch"]): r["ms"] for r in rows if r["artifact"].startswith("r-resnet")}
     fp32 = {(r["threads"], r["batch"]): r["ms"] for r in rows if r["artifact"] == "onnx"}
@@ -163,6 +165,7 @@ def main() -> int:
         print(f"{name:30s} {size:8.2f} {' '.join(cells)} {ratio:12.3f}")
 
     ms = {(r["artifact"], r["threads"], r["batch"]): r["ms"] for r in rows}
+    per_round = {(r["artifact"], r["threads"], r["batch"]): np.asarray(r["rounds_ms"]) for r in rows}
     size = {r["artifact"]: r["size_mb"] for r in rows}
     print("\ntargets (one thread; ratios of median latencies measured above)")
     checks = [("deploy fp32 / unfused training form <= 0.7", "onnx", "tinyio train form (unfused)", 0.7),
@@ -173,7 +176,9 @@ def main() -> int:
         for b in (1, 64):
             if (num, 1, b) in ms and (den, 1, b) in ms:
                 r = ms[(num, 1, b)] / ms[(den, 1, b)]
-                cells.append(f"batch {b}: {r:.2f} ({'met' if r <= limit else 'missed'})")
+                paired = per_round[(num, 1, b)] / per_round[(den, 1, b)]
+                cells.append(f"batch {b}: {r:.2f} ({'met' if r <= limit else 'missed'}; per round "
+                             f"{np.median(paired):.2f} [{paired.min():.2f}, {paired.max():.2f}])")
         print(f"  {label:45s} " + ", ".join(cells))
     if "int8" in size and "onnx" in size:
         r = size["int8"] / size["onnx"]

@@ -294,7 +294,7 @@ def test_the_cpu_graph_form_keeps_the_numbers(layout, planar_attention):
     """Conv blocks as 2-D twins, DPAA streamlined (in 1-D or 2-D): same outputs (random BN statistics), no
     1-D conv left outside DPAA, and none at all when DPAA is planar too."""
     from tinyio_export import RResNet, RResNetConfig, reparameterize
-    from tinyio_export.export.cpu_form import Planar, PlanarDPAA, StreamlinedDPAA, to_cpu_form
+    from tinyio_export.export.cpu_form import PerSensorConv, Planar, PlanarDPAA, StreamlinedDPAA, to_cpu_form
     from tinyio_export.nets.blocks import DPAA
 
     if layout == "r-resnet":
@@ -311,7 +311,7 @@ def test_the_cpu_graph_form_keeps_the_numbers(layout, planar_attention):
     if layout != "tinyio-train":
         model = reparameterize(model)
     x = torch.randn(3, 6, 200, generator=torch.Generator().manual_seed(0)) * 2
-    cpu = to_cpu_form(model, planar_attention=planar_attention)
+    cpu = to_cpu_form(model, planar_attention=planar_attention, per_sensor_stem=planar_attention)
     assert any(isinstance(m, Planar) for m in cpu.modules())
     assert not any(isinstance(m, DPAA) for m in cpu.modules())
     dpaa_convs = {id(c) for m in cpu.modules() if isinstance(m, StreamlinedDPAA) for c in m.modules()}
@@ -319,6 +319,7 @@ def test_the_cpu_graph_form_keeps_the_numbers(layout, planar_attention):
     assert not [m for m in cpu.modules() if isinstance(m, torch.nn.Conv1d) and id(m) not in dpaa_convs | head_convs]
     if planar_attention:
         assert not dpaa_convs and not any(isinstance(m, torch.nn.Conv1d) for m in cpu.modules())
+        assert sum(isinstance(m, PerSensorConv) for m in cpu.modules()) == 1
         if layout in ("tinyio-train", "tinyio-deploy"):
             planar_dpaa = [m for m in cpu.modules() if isinstance(m, PlanarDPAA)]
             assert len(planar_dpaa) == sum(SMALL.stage_depths)
@@ -341,6 +342,25 @@ def test_the_exported_onnx_runs_its_conv_blocks_as_2d(exported):
     assert report["graph_form"] == "cpu" and report["graph_form_max_abs_diff"] < 1e-5
 
 
+def test_per_sensor_conv_is_the_same_conv():
+    from tinyio_export.export.cpu_form import PerSensorConv, split_input_conv
+
+    torch.manual_seed(0)
+    for conv, x in ((torch.nn.Conv1d(6, 5, 3, 2, 1), torch.randn(3, 6, 40)),
+                    (torch.nn.Conv2d(6, 5, (1, 7), (1, 2), (0, 3)), torch.randn(3, 6, 1, 40))):
+        split = PerSensorConv(conv)
+        assert [p.in_channels for p in split.parts] == [3, 3] and split.parts[0].bias is None
+        assert sum(p.weight.numel() for p in split.parts) == conv.weight.numel()
+        with torch.no_grad():
+            assert torch.allclose(split(x * 10), conv(x * 10), atol=1e-5)
+    with pytest.raises(ValueError, match="tile"):
+        PerSensorConv(torch.nn.Conv1d(8, 4, 3))
+    with pytest.raises(ValueError, match="plain"):
+        PerSensorConv(torch.nn.Conv1d(6, 6, 3, groups=2))
+    with pytest.raises(ValueError, match="input channels"):
+        split_input_conv(torch.nn.Sequential(torch.nn.Conv1d(4, 6, 1), torch.nn.Conv1d(6, 6, 1)), 6)
+
+
 def _ort_optimized_ops(path, tmp_path):
     """Op types of the graph ONNX Runtime runs (CPU provider, all optimizations), as a Counter."""
     import collections
@@ -356,21 +376,24 @@ def _ort_optimized_ops(path, tmp_path):
 
 
 def test_int8_is_quantized_from_the_planar_form(exported, tmp_path):
-    """The int8 file comes from the planar CPU form: DPAA in 2-D, its channel means as 1x1 convs that are
-    quantized, ONNX Runtime's NHWC int8 layout kept through DPAA (the old 1-D form cost two Transposes
-    per block), and the same bits at every batch size (what the reckoner's batching needs)."""
+    """The int8 file comes from the CPU form made for it: DPAA in 2-D with its channel means as 1x1 convs
+    that are quantized, the stem as one conv per sensor behind float Slices (so it is quantized too);
+    ONNX Runtime then keeps its NHWC int8 layout through DPAA (the 1-D form cost two Transposes per
+    block) and pools in uint8 NHWC; the same bits at every batch size (what the reckoner's batching needs)."""
     *_, out, manifest = exported
     q = _entry(manifest, "int8")["quantization"]
-    assert q["source_graph_form"] == "cpu-planar"
+    assert q["source_graph_form"] == "cpu-int8"
     path = out / "tinyio.int8.onnx"
     nodes = onnx.load(str(path)).graph.node
     blocks = sum(SMALL.stage_depths)
     assert sum(n.op_type == "Conv" and n.name.startswith("channel_mean_conv_") for n in nodes) == blocks
     assert not any(n.op_type == "MatMul" for n in nodes)
-    assert not any(n.startswith("channel_mean") for n in q["always_float"])
+    by_name = {n.name: n for n in nodes}
+    assert len(q["always_float"]) == 2 and all(by_name[n].op_type == "Slice" for n in q["always_float"])
     ops = _ort_optimized_ops(path, tmp_path)
-    assert ops["QLinearConv"] >= 5 * blocks  # per LIOB: rep, fc1, fc2, channel mean, temporal
-    assert ops["Transpose"] <= 4, ops
+    # per LIOB: rep, fc1, fc2, channel mean, temporal; + the 2 stem convs, the end block and the head's transition
+    assert ops["QLinearConv"] == 5 * blocks + 4, ops
+    assert ops["Transpose"] <= 4 and ops["NhwcMaxPool"] == 1 and ops["MaxPool"] == 0 and ops["Conv"] == 0, ops
     import onnxruntime as ort
 
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])

@@ -14,11 +14,11 @@ from conftest import randomize_batchnorm
 from test_export import small_export
 
 
-@pytest.fixture(scope="module", params=["cpu", "cpu-planar"])
+@pytest.fixture(scope="module", params=["cpu", "cpu-int8"])
 def default_onnx(tmp_path_factory, request):
     """The paper's default layout (random weights, randomized BN) exported as the export command does:
     in the fp32 file's graph form and in the int8 source's planar one."""
-    tmp = tmp_path_factory.mktemp("default")
+    tmp = tmp_path_factory.mktemp(f"default-{request.param}")
     deploy = reparameterize(randomize_batchnorm(TinyIO()).eval())
     probe = np.random.default_rng(0).normal(size=(4, 6, 200)).astype(np.float32)
     path = tmp / "tinyio.onnx"
@@ -32,7 +32,11 @@ def test_default_layout_torch_and_onnx_profiles_agree(default_onnx):
     onnx_profile = profile_file(path)
     assert (onnx_profile["params"], onnx_profile["flops"], onnx_profile["macs"]) == (2_974_411, 26_175_988, 26_086_228)
     assert (torch_profile.params, torch_profile.flops, torch_profile.macs) == (2_974_411, 26_175_988, 26_086_228)
-    assert onnx_profile["activation_peak_bytes"] == torch_profile.activation_peak_bytes
+    if "int8" in path.parent.name:
+        # the per-sensor stem holds its two partial sums and their sum at once: 3 x 48 x 200 floats
+        assert onnx_profile["activation_peak_bytes"] == 3 * 48 * 200 * 4 > torch_profile.activation_peak_bytes
+    else:
+        assert onnx_profile["activation_peak_bytes"] == torch_profile.activation_peak_bytes
     assert onnx_profile["uncounted_nodes"] == [] and onnx_profile["scalar_params"] == 34  # 17 DPAAs x (alpha, beta)
     assert abs(onnx_profile["param_bytes"] - torch_profile.param_bytes) < 1024  # + a few int64 shape constants
     assert onnx_profile["opset"] == 18 and onnx_profile["metadata"]["tinyio.window"] == "200"

@@ -201,7 +201,10 @@ def test_fp16(setup):
 
 
 def test_the_raw_imu_input_is_never_quantized():
-    """One uint8 scale for gyro (rad/s) and accel (m/s^2) wrecks the gyro: the input's readers stay float."""
+    """One uint8 scale for gyro (rad/s) and accel (m/s^2) wrecks the gyro: the input's readers (the Slices of
+    the per-sensor stem) stay float, and each sensor's slice is quantized on its own, much finer for the gyro."""
+    from onnx import numpy_helper
+
     *_, out, manifest = small_export()
     int8 = onnx.load(str(out / "tinyio.int8.onnx"))
     views, raw = {"Unsqueeze", "Squeeze", "Reshape", "Flatten", "Identity"}, {"imu"}
@@ -209,7 +212,15 @@ def test_the_raw_imu_input_is_never_quantized():
         if node.op_type in views and node.input[0] in raw:
             raw.update(node.output)
     readers = [n for n in int8.graph.node if n.op_type not in views and raw & set(n.input)]
-    assert readers and all(n.op_type == "Conv" for n in readers)  # the float stem conv, no QuantizeLinear
+    assert len(readers) == 2 and all(n.op_type == "Slice" for n in readers)  # no QuantizeLinear on the raw input
     quant = next(a for a in manifest["artifacts"] if a["name"] == "int8")["quantization"]
-    assert set(quant["always_float"]) >= {n.name for n in readers}
+    assert set(quant["always_float"]) == {n.name for n in readers}
+    consts = {i.name: numpy_helper.to_array(i) for i in int8.graph.initializer}
+    scales = []
+    for reader in readers:  # gyro slice first (channels 0-2), then accel
+        q = [n for n in int8.graph.node if n.op_type == "QuantizeLinear" and n.input[0] == reader.output[0]]
+        assert len(q) == 1
+        scales.append(float(consts[q[0].input[1]]))
+    gyro_scale, accel_scale = scales if int(consts[readers[0].input[1]].ravel()[0]) == 0 else scales[::-1]
+    assert gyro_scale < accel_scale / 3  # the simulated gyro spans a few rad/s, the accel gravity +- motion
     assert any(n.op_type == "QuantizeLinear" for n in int8.graph.node)  # the rest is quantized

@@ -156,7 +156,7 @@ def pre_process(float_path: Path, out_path: Path) -> Path:
 
 
 def always_float_nodes(path: Path) -> list[str]:
-    """Nodes int8 never quantizes: those reading the graph input, and DPAA's channel means.
+    """Nodes int8 never quantizes: those reading the graph input, and DPAA's channel means in MatMul form.
 
     The input holds gyro (rad/s, about +-0.5 when walking) and accel (m/s^2, gravity ~9.8) in one tensor:
     a per-tensor uint8 scale sized for the accelerometer leaves the gyroscope ~0.1 rad/s of resolution,
@@ -164,6 +164,9 @@ def always_float_nodes(path: Path) -> list[str]:
     +6.3 % with the stem conv quantized, +0.5 % with it in float, for 0.7 % of the MACs). The channel means
     are MatMuls with a constant 1/C row (export.onnx), kept float as the ReduceMean they replace was.
     The input is followed through shape-only ops (the CPU graph form unsqueezes it before the stem conv).
+    In the int8 source form (`export.cpu_form`, per-sensor stem) the nodes reading the input are the
+    Slices that cut it into gyro and accel: they stay float, so each slice gets its own scale and the two
+    stem convs behind them are quantized.
     """
     import onnx
 
@@ -486,7 +489,8 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
         "excluded_nodes": excluded, "exclusion_steps": steps,
         "always_float": always_float_nodes(pre),
         "always_float_reason": ("nodes reading the raw IMU input (one uint8 scale cannot serve gyro rad/s and "
-                                "accel m/s^2) and DPAA's channel-mean MatMuls"),
+                                "accel m/s^2; in the per-sensor stem form these are the Slices, and each "
+                                "sensor's conv is quantized on its own scale) and DPAA's channel-mean MatMuls"),
         "per_layer_errors": layers[:10], "per_layer_error_metric": (
             "SQNR in dB (20 log10 |x| / |x - y|, per_layer_errors), lower is worse; "
             f"measured on {len(debug_x)} calibration windows, before any exclusion"),

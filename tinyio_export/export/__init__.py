@@ -366,12 +366,12 @@ class _Exporter:
             ate_fn = default_ate_fn(held_seqs, self.deploy.config.window, 10)
         if held_seqs:  # the bound must cover the data verify will check, whoever judges the ATE
             basis.append(calibration_windows(held_seqs, self.deploy.config.window, 10, 512))
-        # quantized from the planar CPU form: its int8 graph keeps ONNX Runtime's NHWC layout through DPAA
+        # quantized from the CPU form made for it (export.cpu_form): DPAA in 2-D, one stem conv per sensor
         from .onnx import export_onnx
 
         source = self.work / "int8_source.onnx"
         source_report = export_onnx(self.deploy, source, self.meta["fp32"], self.ref_x[:8], self.work,
-                                    graph_form="cpu-planar")
+                                    graph_form="cpu-int8")
         report = quantize_int8(source, self.staging / ARTIFACTS["int8"]["path"], calib_windows, ate_fn=ate_fn,
                                workdir=self.work / "int8", metadata=self.meta["int8"], latency_runs=latency_runs,
                                max_excluded=max_excluded, tolerance_pct=INT8_ATE_CHANGE_PCT, reference_path=src,

@@ -20,11 +20,18 @@ The result equals the input model up to float rounding (checked at export); the 
 [batch, 6, window] -> velocity [batch, 2]) and every parameter are unchanged. DPAA stays in 1-D, where
 its channel mean becomes the batch-invariant MatMul of `export.onnx`.
 
-``planar_attention=True`` also runs DPAA on [B, C, 1, L] (`PlanarDPAA`), so that a whole stage is one 2-D
-region. It is the int8 file's source: ONNX Runtime runs quantized convs in NHWC, and each 1-D DPAA
-between them cost a pair of layout Transposes (87 in the int8 graph); measured on the demo checkpoint
-(docs/performance.md) the planar int8 graph is faster at every batch size, while the fp32 graph is
-not (the fp32 planar form measured 3-7 % slower), so the fp32 file keeps DPAA in 1-D.
+The int8 file's source (graph form ``cpu-int8``) goes two steps further, for ONNX Runtime's int8 kernels:
+
+* ``planar_attention=True`` runs DPAA on [B, C, 1, L] too (`PlanarDPAA`), so that all the stages are one
+  2-D region: ORT runs quantized convs in NHWC, and each 1-D DPAA between them cost a pair of layout
+  Transposes (87 in the int8 graph, 2 now);
+* ``per_sensor_stem=True`` writes the stem conv as a gyro conv plus an accel conv (`PerSensorConv`), so
+  int8 gives each sensor its own input scale and the stem can be quantized; a float stem left its max
+  pool on ORT's slow uint8 NCHW pooling path (~1 ms at batch 20).
+
+Measured on the demo checkpoint (docs/performance.md) the int8 file from this form is faster at every
+batch size and closer to fp32 in ATE; the fp32 file keeps DPAA in 1-D (its planar form measured 3-7 %
+slower) and one stem conv.
 """
 from __future__ import annotations
 
@@ -138,6 +145,58 @@ class PlanarDPAA(nn.Module):
         return x * (w_c * self.alpha + w_t * self.beta)
 
 
+# The input's sensors, as channel ranges of imu (the `tinyio.channels` order: gyro xyz, accel xyz).
+SENSOR_CHANNELS = ((0, 3), (3, 6))
+
+
+class PerSensorConv(nn.Module):
+    """A conv on the raw input as one conv per sensor, summed: conv(x) = sum_s conv_s(x[:, s]) (bias on the last).
+
+    The same function and the same weights, split along the input channels: int8 then quantizes each
+    sensor's slice with its own scale (gyro rad/s and accel m/s^2 cannot share one uint8 scale), so the
+    stem conv can be quantized instead of kept float.
+    """
+
+    def __init__(self, conv: nn.Module, sensors: tuple[tuple[int, int], ...] = SENSOR_CHANNELS) -> None:
+        super().__init__()
+        if not isinstance(conv, (nn.Conv1d, nn.Conv2d)) or conv.groups != 1:
+            raise ValueError(f"PerSensorConv needs a plain Conv1d/Conv2d, not {conv}")
+        if sensors[0][0] != 0 or sensors[-1][1] != conv.in_channels or any(a[1] != b[0] for a, b in zip(sensors, sensors[1:])):
+            raise ValueError(f"sensor channel ranges {sensors} do not tile the conv's {conv.in_channels} input channels")
+        self.sensors = tuple(sensors)
+        self.parts = nn.ModuleList()
+        for i, (lo, hi) in enumerate(sensors):
+            part = copy.deepcopy(conv)
+            part.in_channels = hi - lo
+            part.weight = nn.Parameter(conv.weight.detach()[:, lo:hi].clone())
+            if conv.bias is not None and i < len(sensors) - 1:
+                part.bias = None
+            self.parts.append(part)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = None
+        for (lo, hi), part in zip(self.sensors, self.parts):
+            y = part(x[:, lo:hi])
+            out = y if out is None else out + y
+        return out
+
+
+def split_input_conv(model: nn.Module, in_channels: int) -> nn.Module:
+    """Replace (in place) the model's first conv, the one reading the input, by its PerSensorConv.
+
+    TinyIO's stem and R-ResNet's input block are defined (and run) first, so the first conv in module
+    order is the one that reads the raw window; anything else is refused.
+    """
+    for parent in model.modules():
+        for name, child in parent.named_children():
+            if isinstance(child, (nn.Conv1d, nn.Conv2d)):
+                if child.in_channels != in_channels:
+                    raise ValueError(f"the first conv ({name}) has {child.in_channels} input channels, not {in_channels}")
+                setattr(parent, name, PerSensorConv(child))
+                return model
+    raise ValueError("the model has no conv")
+
+
 def _convert(module: nn.Module, planar: bool, attention: bool) -> nn.Module:
     if planar and _is_planar(module, attention):
         return Planar(_to_2d(module))
@@ -148,15 +207,19 @@ def _convert(module: nn.Module, planar: bool, attention: bool) -> nn.Module:
     return module
 
 
-def to_cpu_form(model: nn.Module, *, planar_convs: bool = True, planar_attention: bool = False) -> nn.Module:
+def to_cpu_form(model: nn.Module, *, planar_convs: bool = True, planar_attention: bool = False,
+                per_sensor_stem: bool = False) -> nn.Module:
     """The CPU graph form of a TinyIO or R-ResNet (training or deploy form); the input model is untouched.
 
     ``planar_convs=False`` streamlines DPAA only and keeps the 1-D convs: the source of the fp16 file,
     because ONNX Runtime's float16 2-D conv kernels round differently (measured on the demo checkpoint's
     -2000 deg/s edge case: max |dv| 0.048 m/s from the 2-D form, 0.011 m/s from the 1-D one).
-    ``planar_attention=True`` (with planar convs) runs DPAA in 2-D as well: the int8 file's source.
+    ``planar_attention=True`` (with planar convs) runs DPAA in 2-D as well, and ``per_sensor_stem=True``
+    writes the conv reading the input as a `PerSensorConv`: together, the int8 file's source.
     """
     if planar_attention and not planar_convs:
         raise ValueError("planar_attention needs planar_convs")
     converted = _convert(copy.deepcopy(model).eval(), planar_convs, planar_attention)
+    if per_sensor_stem:
+        split_input_conv(converted, model.config.in_channels)
     return converted.eval()
