@@ -43,7 +43,7 @@ from torch.nn import functional as F
 
 from ..nets.blocks import DPAA, LIOB, RepBlock
 from ..nets.rresnet import BasicBlock1D
-from .mobile import conv2d_from_conv1d, maxpool2d_from_maxpool1d
+from .mobile import DPAA2d, conv2d_from_conv1d, maxpool2d_from_maxpool1d
 
 # Modules whose forward is written with rank-agnostic ops, so that their 2-D twin runs on [B, C, 1, L].
 _PLANAR_BLOCKS = (RepBlock, BasicBlock1D)
@@ -126,16 +126,8 @@ class StreamlinedDPAA(nn.Module):
         return x * (w_c * self.alpha + w_t * self.beta)
 
 
-class PlanarDPAA(nn.Module):
-    """StreamlinedDPAA on [B, C, 1, L] tensors: the same weights as 2-D convs, the same ops otherwise."""
-
-    def __init__(self, dpaa: DPAA) -> None:
-        super().__init__()
-        self.fc1 = conv2d_from_conv1d(dpaa.fc1)
-        self.fc2 = conv2d_from_conv1d(dpaa.fc2)
-        self.temporal = conv2d_from_conv1d(dpaa.temporal)
-        alpha_beta = torch.softmax(dpaa.fusion_logits.detach(), dim=0)
-        self.alpha, self.beta = float(alpha_beta[0]), float(alpha_beta[1])
+class PlanarDPAA(DPAA2d):
+    """StreamlinedDPAA on [B, C, 1, L] tensors: DPAA2d's 2-D weights, StreamlinedDPAA's fewer ops."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         pooled = torch.cat([x.mean(dim=3, keepdim=True), x.amax(dim=3, keepdim=True)], dim=3)  # [B, C, 1, 2]
