@@ -18,21 +18,21 @@ from test_export import small_export
 def default_onnx(tmp_path_factory, request):
     """The paper's default layout (random weights, randomized BN) exported as the export command does:
     in the fp32 file's graph form and in the int8 source's planar one."""
-    tmp = tmp_path_factory.mktemp(f"default-{request.param}")
+    tmp = tmp_path_factory.mktemp("default")
     deploy = reparameterize(randomize_batchnorm(TinyIO()).eval())
     probe = np.random.default_rng(0).normal(size=(4, 6, 200)).astype(np.float32)
     path = tmp / "tinyio.onnx"
     export_onnx(deploy, path, build_metadata(deploy.config, "0" * 64), probe, tmp, graph_form=request.param)
-    return deploy, path
+    return deploy, path, request.param
 
 
 def test_default_layout_torch_and_onnx_profiles_agree(default_onnx):
-    deploy, path = default_onnx
+    deploy, path, graph_form = default_onnx
     torch_profile = profile(deploy)
     onnx_profile = profile_file(path)
     assert (onnx_profile["params"], onnx_profile["flops"], onnx_profile["macs"]) == (2_974_411, 26_175_988, 26_086_228)
     assert (torch_profile.params, torch_profile.flops, torch_profile.macs) == (2_974_411, 26_175_988, 26_086_228)
-    if "int8" in path.parent.name:
+    if graph_form == "cpu-int8":
         # the per-sensor stem holds its two partial sums and their sum at once: 3 x 48 x 200 floats
         assert onnx_profile["activation_peak_bytes"] == 3 * 48 * 200 * 4 > torch_profile.activation_peak_bytes
     else:

@@ -104,11 +104,23 @@ class Planar(nn.Module):
         return self.block(x.unsqueeze(2)).squeeze(2)
 
 
-class StreamlinedDPAA(nn.Module):
-    """DPAA with the same weights in fewer, cheaper ops: x * (alpha * w_c + beta * w_t).
+def streamlined_attention(x: torch.Tensor, fc1: nn.Module, fc2: nn.Module, temporal: nn.Module,
+                          alpha: float, beta: float) -> torch.Tensor:
+    """DPAA in fewer, cheaper ops, x * (alpha * w_c + beta * w_t), on [B, C, L] or planar [B, C, 1, L].
 
-    fc2 is linear, so fc2(r_avg) + fc2(r_max) is the sum over the two columns of fc2([r_avg | r_max]).
+    Time is the last axis, channels axis 1; fc2 is linear, so fc2(r_avg) + fc2(r_max) is the sum over the
+    two columns of fc2([r_avg | r_max]). The convs are 1-D or 2-D to match x.
     """
+    t = x.dim() - 1  # a plain int: the traced graph reduces over axis 2 (1-D) or 3 (planar)
+    pooled = torch.cat([x.mean(dim=t, keepdim=True), x.amax(dim=t, keepdim=True)], dim=t)  # [B, C, (1,) 2]
+    w_c = torch.sigmoid(fc2(F.relu(fc1(pooled))).sum(dim=t, keepdim=True))  # [B, C, (1,) 1]
+    stats_c = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)  # [B, 2, (1,) L]
+    w_t = torch.sigmoid(temporal(stats_c))  # [B, 1, (1,) L]
+    return x * (w_c * alpha + w_t * beta)
+
+
+class StreamlinedDPAA(nn.Module):
+    """DPAA with the same weights in fewer, cheaper ops (`streamlined_attention`), on [B, C, L]."""
 
     def __init__(self, dpaa: DPAA) -> None:
         super().__init__()
@@ -119,22 +131,14 @@ class StreamlinedDPAA(nn.Module):
         self.alpha, self.beta = float(alpha_beta[0]), float(alpha_beta[1])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        pooled = torch.cat([x.mean(dim=2, keepdim=True), x.amax(dim=2, keepdim=True)], dim=2)  # [B, C, 2]
-        w_c = torch.sigmoid(self.fc2(F.relu(self.fc1(pooled))).sum(dim=2, keepdim=True))  # [B, C, 1]
-        stats_c = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)  # [B, 2, L]
-        w_t = torch.sigmoid(self.temporal(stats_c))  # [B, 1, L]
-        return x * (w_c * self.alpha + w_t * self.beta)
+        return streamlined_attention(x, self.fc1, self.fc2, self.temporal, self.alpha, self.beta)
 
 
 class PlanarDPAA(DPAA2d):
-    """StreamlinedDPAA on [B, C, 1, L] tensors: DPAA2d's 2-D weights, StreamlinedDPAA's fewer ops."""
+    """`streamlined_attention` on [B, C, 1, L] tensors, with DPAA2d's 2-D weights."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        pooled = torch.cat([x.mean(dim=3, keepdim=True), x.amax(dim=3, keepdim=True)], dim=3)  # [B, C, 1, 2]
-        w_c = torch.sigmoid(self.fc2(F.relu(self.fc1(pooled))).sum(dim=3, keepdim=True))  # [B, C, 1, 1]
-        stats_c = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)  # [B, 2, 1, L]
-        w_t = torch.sigmoid(self.temporal(stats_c))  # [B, 1, 1, L]
-        return x * (w_c * self.alpha + w_t * self.beta)
+        return streamlined_attention(x, self.fc1, self.fc2, self.temporal, self.alpha, self.beta)
 
 
 # The input's sensors, as channel ranges of imu (the `tinyio.channels` order: gyro xyz, accel xyz).
@@ -153,8 +157,10 @@ class PerSensorConv(nn.Module):
         super().__init__()
         if not isinstance(conv, (nn.Conv1d, nn.Conv2d)) or conv.groups != 1:
             raise ValueError(f"PerSensorConv needs a plain Conv1d/Conv2d, not {conv}")
-        if sensors[0][0] != 0 or sensors[-1][1] != conv.in_channels or any(a[1] != b[0] for a, b in zip(sensors, sensors[1:])):
-            raise ValueError(f"sensor channel ranges {sensors} do not tile the conv's {conv.in_channels} input channels")
+        contiguous = all(a[1] == b[0] for a, b in zip(sensors, sensors[1:]))
+        if sensors[0][0] != 0 or sensors[-1][1] != conv.in_channels or not contiguous:
+            raise ValueError(f"sensor channel ranges {sensors} do not tile the conv's "
+                             f"{conv.in_channels} input channels")
         self.sensors = tuple(sensors)
         self.parts = nn.ModuleList()
         for i, (lo, hi) in enumerate(sensors):
@@ -183,7 +189,8 @@ def split_input_conv(model: nn.Module, in_channels: int) -> nn.Module:
         for name, child in parent.named_children():
             if isinstance(child, (nn.Conv1d, nn.Conv2d)):
                 if child.in_channels != in_channels:
-                    raise ValueError(f"the first conv ({name}) has {child.in_channels} input channels, not {in_channels}")
+                    raise ValueError(f"the first conv ({name}) has {child.in_channels} input channels, "
+                                     f"not {in_channels}")
                 setattr(parent, name, PerSensorConv(child))
                 return model
     raise ValueError("the model has no conv")

@@ -270,8 +270,8 @@ def channel_means_as_matmul(proto: Any) -> int:
     (1 ulp on ~10 % of DPAA's outputs), so a phone's stream (batch 1) and the offline path (one batch)
     drift apart by ~1e-8 m; a product with a constant gives the same bits at every batch size. A [B, C, L]
     input becomes MatMul(ones(1, C) / C, x) (`channel_mean_matmul_*`, kept float by int8), a [B, C, 1, L]
-    one (the int8 source's planar DPAA) a 1x1 Conv with weight 1/C and no bias (`channel_mean_conv_*`, which int8
-    quantizes like the convs around it). The profiler counts both as the mean they are. Returns the number
+    one (the int8 source's planar DPAA) a 1x1 Conv with weight 1/C and no bias (`channel_mean_conv_*`,
+    which int8 quantizes like the convs around it). The profiler counts both as the mean they are. Returns the number
     of nodes rewritten.
     """
     import onnx
@@ -324,9 +324,9 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     """The fp32 ONNX file of the deploy model with a dynamic batch; returns a report for the manifest.
 
     ``graph_form="cpu"`` (default) writes the CPU graph form of `export.cpu_form` (conv blocks as 2-D
-    convs, DPAA in fewer ops: same numbers, faster in ONNX Runtime); ``"cpu-int8"`` the same with DPAA in
-    2-D too and a per-sensor stem conv (the int8 file's source); ``"cpu-conv1d"`` the same with the 1-D convs kept (the fp16
-    file's source); ``"plain"`` the model as torch traces it.
+    convs, DPAA in fewer ops: same numbers, faster in ONNX Runtime); ``"cpu-int8"`` the same with DPAA
+    in 2-D too and a per-sensor stem conv (the int8 file's source); ``"cpu-conv1d"`` the same with the
+    1-D convs kept (the fp16 file's source); ``"plain"`` the model as torch traces it.
     """
     from .cpu_form import to_cpu_form
 
