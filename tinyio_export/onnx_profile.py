@@ -2,10 +2,11 @@
 
 Counted on the ONNX graph with shapes inferred at batch 1 (the torch profile's input):
 
-* MACs: Conv (output elements x C_in/groups x kernel), Gemm and MatMul (output elements x the
-  contracted length), bias excluded. FLOPs (thop-style) = MACs + BatchNormalization 4 per output
+* MACs: Conv (output elements x C_in/groups x kernel), Gemm and MatMul with a weight (output
+  elements x the contracted length), bias excluded; a MatMul of two activations (the CPU form's DPAA
+  writes its broadcast sum so) is 0, as thop counts only layers. FLOPs (thop-style) = MACs + BatchNormalization 4 per output
   element + the temporal pools: a ReduceMean/ReduceMax over the last axis (time) of a [B, C, L]
-  (or planar [B, C, 1, L]) tensor with keepdims, or a pool whose window spans the whole last axis
+  (or planar [B, C, 1, L]) tensor, or a pool whose window spans the whole last axis
   and nothing else (the mobile graph's Average/MaxPool over (1, L)), counts (L + 1) per output element, as thop counts
   the adaptive pools the paper uses. Everything else (ReLU, MaxPool, Sigmoid, Add/Mul, the channel
   mean/max, Reshape, Q/DQ, Cast) is 0.
@@ -151,7 +152,7 @@ def _temporal_pool_flops(node: Any, graph: _Graph) -> int:
         axes = _reduce_axes(node, graph)
         rank = len(shape_in)
         planar = rank == 3 or (rank == 4 and shape_in[2] == 1)  # [B, C, L] or the planar [B, C, 1, L]
-        if planar and axes is not None and [a % rank for a in axes] == [rank - 1] and _attr(node, "keepdims", 1):
+        if planar and axes is not None and [a % rank for a in axes] == [rank - 1]:  # keepdims or not
             return (length + 1) * out
         return 0
     if node.op_type in _POOLS and len(shape_in) >= 3:
@@ -186,6 +187,8 @@ def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
                 continue
             m = ref * int(np.prod(w[1:]))
             macs, flops = macs + m, flops + m
+        elif op == "MatMul" and all(graph.source_initializer(i) is None for i in node.input[:2]):
+            pass  # a product of two activations (the CPU form's DPAA mix): elementwise in torch, 0 as in thop
         elif op in ("Gemm", "MatMul"):
             a = graph.shape(node.input[0])
             if a is None or out is None:

@@ -13,8 +13,10 @@ So `to_cpu_form` returns a copy in which
 * every conv block (a RepBlock, fused or not; R-ResNet's BasicBlock1D and its input block; a bare
   MaxPool1d) runs as its 2-D twin on ``x.unsqueeze(2)`` and is squeezed back after the block, so a
   block's conv, BN and ReLU stay together for ONNX Runtime's fusions;
-* every DPAA computes ``x * (alpha * w_c + beta * w_t)`` (one broadcast Add and one same-shape Mul
-  instead of four multiplies and an add) with one pass of the shared MLP over ``[avg | max]``.
+* every DPAA computes ``x * (alpha * w_c + beta * w_t)`` (`StreamlinedDPAA`): its shared MLP as one
+  Gemm per layer on the ``[avg; max]`` rows, and the broadcast sum as a K = 2 MatMul
+  ``[alpha w_c | 1] @ [1 ; beta w_t]``, then one same-shape Mul, instead of four broadcast multiplies
+  and an add.
 
 The result equals the input model up to float rounding (checked at export); the file contract (imu
 [batch, 6, window] -> velocity [batch, 2]) and every parameter are unchanged. DPAA stays in 1-D, where
@@ -108,6 +110,9 @@ def streamlined_attention(x: torch.Tensor, fc1: nn.Module, fc2: nn.Module, tempo
                           alpha: float, beta: float) -> torch.Tensor:
     """DPAA in fewer, cheaper ops, x * (alpha * w_c + beta * w_t), on [B, C, L] or planar [B, C, 1, L].
 
+    The int8 source's `PlanarDPAA` runs it (its elementwise ops quantize well; the 1-D form has its own,
+    `StreamlinedDPAA`).
+
     Time is the last axis, channels axis 1; fc2 is linear, so fc2(r_avg) + fc2(r_max) is the sum over the
     two columns of fc2([r_avg | r_max]). The convs are 1-D or 2-D to match x.
     """
@@ -119,19 +124,45 @@ def streamlined_attention(x: torch.Tensor, fc1: nn.Module, fc2: nn.Module, tempo
     return x * (w_c * alpha + w_t * beta)
 
 
+def linear_from_conv1x1(conv: nn.Conv1d) -> nn.Linear:
+    """The nn.Linear that computes a kernel-1 Conv1d on the channel rows of a [N, C] matrix (same weights)."""
+    linear = nn.Linear(conv.in_channels, conv.out_channels, bias=conv.bias is not None)
+    with torch.no_grad():
+        linear.weight.copy_(conv.weight[:, :, 0])
+        if conv.bias is not None:
+            linear.bias.copy_(conv.bias)
+    return linear.to(conv.weight.dtype)
+
+
 class StreamlinedDPAA(nn.Module):
-    """DPAA with the same weights in fewer, cheaper ops (`streamlined_attention`), on [B, C, L]."""
+    """DPAA on [B, C, L] with the same weights, in the ops ONNX Runtime's CPU provider runs fastest.
+
+    Measured at TinyIO's sizes (docs/performance.md): a 1x1 Conv1d on [B, C, 2] loops over the batch
+    (55 us at batch 64), a Gemm on the [2B, C] rows does not (19 us); a broadcast Add of [B, C, 1] and
+    [B, 1, L] costs ~220 us at batch 64 and a Mul of [B, C, 1] by a scalar ~140 us (spans of one element),
+    while the same sum as a K = 2 product [alpha w_c | 1] @ [1 ; beta w_t] costs ~100 us.
+    """
 
     def __init__(self, dpaa: DPAA) -> None:
         super().__init__()
-        self.fc1 = copy.deepcopy(dpaa.fc1)
-        self.fc2 = copy.deepcopy(dpaa.fc2)
+        self.fc1 = linear_from_conv1x1(dpaa.fc1)
+        self.fc2 = linear_from_conv1x1(dpaa.fc2)
         self.temporal = copy.deepcopy(dpaa.temporal)
         alpha_beta = torch.softmax(dpaa.fusion_logits.detach(), dim=0)
         self.alpha, self.beta = float(alpha_beta[0]), float(alpha_beta[1])
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return streamlined_attention(x, self.fc1, self.fc2, self.temporal, self.alpha, self.beta)
+        channels = self.fc1.in_features
+        pooled = torch.stack([x.mean(dim=2), x.amax(dim=2)], dim=1)  # [B, 2, C]: the avg and max rows
+        # both rows through the shared MLP as one GEMM per layer; fc2 is linear, so the sum of its two
+        # output rows is fc2(r_avg) + fc2(r_max)
+        hidden = F.relu(self.fc1(pooled.reshape(-1, channels)))
+        w_c = torch.sigmoid(self.fc2(hidden).reshape(-1, 2, channels).sum(dim=1, keepdim=True))  # [B, 1, C]
+        stats_c = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)  # [B, 2, L]
+        w_t = torch.sigmoid(self.temporal(stats_c))  # [B, 1, L]
+        coeffs = F.pad(w_c * self.alpha, (0, 0, 0, 1), value=1.0).transpose(1, 2)  # [B, C, 2] = [alpha w_c | 1]
+        mix = F.pad(w_t * self.beta, (0, 0, 1, 0), value=1.0)  # [B, 2, L] = [1 ; beta w_t]
+        return x * torch.matmul(coeffs, mix)  # x * (alpha w_c + beta w_t)
 
 
 class PlanarDPAA(DPAA2d):
