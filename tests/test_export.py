@@ -379,7 +379,7 @@ def test_int8_is_quantized_from_the_planar_form(exported, tmp_path):
     """The int8 file comes from the CPU form made for it: DPAA in 2-D with its channel means as 1x1 convs
     that are quantized, the stem as one conv per sensor behind float Slices (so it is quantized too);
     ONNX Runtime then keeps its NHWC int8 layout through DPAA (the 1-D form cost two Transposes per
-    block) and pools in uint8 NHWC; the same bits at every batch size (what the reckoner's batching needs)."""
+    block) and pools in uint8 NHWC, DPAA's time pools too; the same bits at every batch size (what the reckoner's batching needs)."""
     *_, out, manifest = exported
     q = _entry(manifest, "int8")["quantization"]
     assert q["source_graph_form"] == "cpu-int8"
@@ -393,7 +393,9 @@ def test_int8_is_quantized_from_the_planar_form(exported, tmp_path):
     ops = _ort_optimized_ops(path, tmp_path)
     # per LIOB: rep, fc1, fc2, channel mean, temporal; + the 2 stem convs, the end block and the head's transition
     assert ops["QLinearConv"] == 5 * blocks + 4, ops
-    assert ops["Transpose"] <= 4 and ops["NhwcMaxPool"] == 1 and ops["MaxPool"] == 0 and ops["Conv"] == 0, ops
+    assert ops["Transpose"] <= 4 and ops["MaxPool"] == 0 and ops["Conv"] == 0, ops
+    # the stem's pool and each DPAA's time pools run as uint8 NHWC pools, none as a float reduction
+    assert ops["NhwcMaxPool"] == 1 + blocks and ops["QLinearAveragePool"] == blocks and ops["ReduceMean"] == 0, ops
     import onnxruntime as ort
 
     session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])

@@ -106,24 +106,6 @@ class Planar(nn.Module):
         return self.block(x.unsqueeze(2)).squeeze(2)
 
 
-def streamlined_attention(x: torch.Tensor, fc1: nn.Module, fc2: nn.Module, temporal: nn.Module,
-                          alpha: float, beta: float) -> torch.Tensor:
-    """DPAA in fewer, cheaper ops, x * (alpha * w_c + beta * w_t), on [B, C, L] or planar [B, C, 1, L].
-
-    The int8 source's `PlanarDPAA` runs it (its elementwise ops quantize well; the 1-D form has its own,
-    `StreamlinedDPAA`).
-
-    Time is the last axis, channels axis 1; fc2 is linear, so fc2(r_avg) + fc2(r_max) is the sum over the
-    two columns of fc2([r_avg | r_max]). The convs are 1-D or 2-D to match x.
-    """
-    t = x.dim() - 1  # a plain int: the traced graph reduces over axis 2 (1-D) or 3 (planar)
-    pooled = torch.cat([x.mean(dim=t, keepdim=True), x.amax(dim=t, keepdim=True)], dim=t)  # [B, C, (1,) 2]
-    w_c = torch.sigmoid(fc2(F.relu(fc1(pooled))).sum(dim=t, keepdim=True))  # [B, C, (1,) 1]
-    stats_c = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)  # [B, 2, (1,) L]
-    w_t = torch.sigmoid(temporal(stats_c))  # [B, 1, (1,) L]
-    return x * (w_c * alpha + w_t * beta)
-
-
 def linear_from_conv1x1(conv: nn.Conv1d) -> nn.Linear:
     """The nn.Linear that computes a kernel-1 Conv1d on the channel rows of a [N, C] matrix (same weights)."""
     linear = nn.Linear(conv.in_channels, conv.out_channels, bias=conv.bias is not None)
@@ -166,10 +148,21 @@ class StreamlinedDPAA(nn.Module):
 
 
 class PlanarDPAA(DPAA2d):
-    """`streamlined_attention` on [B, C, 1, L] tensors, with DPAA2d's 2-D weights."""
+    """DPAA on [B, C, 1, L] with DPAA2d's 2-D weights, in ops ONNX Runtime's int8 kernels keep in NHWC.
+
+    The time pools are Average/MaxPool over (1, L), which ORT runs as uint8 NHWC pools (a ReduceMax or
+    a float ReduceMean between quantized convs is slower); fc1 and fc2 run once on ``[avg | max]``
+    (fc2 is linear: the sum of its two columns is fc2(r_avg) + fc2(r_max)), and the result is
+    ``x * (alpha * w_c + beta * w_t)``.
+    """
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return streamlined_attention(x, self.fc1, self.fc2, self.temporal, self.alpha, self.beta)
+        length = x.shape[3]
+        pooled = torch.cat([F.avg_pool2d(x, (1, length)), F.max_pool2d(x, (1, length))], dim=3)  # [B, C, 1, 2]
+        w_c = torch.sigmoid(self.fc2(F.relu(self.fc1(pooled))).sum(dim=3, keepdim=True))  # [B, C, 1, 1]
+        stats_c = torch.cat([x.mean(dim=1, keepdim=True), x.amax(dim=1, keepdim=True)], dim=1)  # [B, 2, 1, L]
+        w_t = torch.sigmoid(self.temporal(stats_c))  # [B, 1, 1, L]
+        return x * (w_c * self.alpha + w_t * self.beta)
 
 
 # The input's sensors, as channel ranges of imu (the `tinyio.channels` order: gyro xyz, accel xyz).
