@@ -338,6 +338,13 @@ def test_the_exported_onnx_runs_its_conv_blocks_as_2d(exported):
     conv_ranks = [ranks[n.input[1]] for n in model.graph.node if n.op_type == "Conv"]
     # RepBlock convs (and the head's transition) are Conv2d (4-D weights); DPAA's small convs stay 1-D
     assert conv_ranks.count(4) >= 1 + sum(SMALL.stage_depths) + 1 and set(conv_ranks) == {3, 4}
+    # each DPAA: its shared MLP as two Gemms, its broadcast sum as one MatMul of two activations (no broadcast Add)
+    consts = set(ranks)
+    blocks = sum(SMALL.stage_depths)
+    mixes = [n for n in model.graph.node if n.op_type == "MatMul" and not consts & set(n.input)]
+    assert len(mixes) == blocks and conv_ranks.count(3) == blocks  # the 1-D convs left: DPAA's temporal conv
+    assert sum(n.op_type == "Gemm" for n in model.graph.node) >= 2 * blocks
+    assert not any(n.op_type == "Add" and not consts & set(n.input) for n in model.graph.node), "a broadcast Add is back"
     report = _entry(read_manifest(out), "onnx")["onnx_export"]
     assert report["graph_form"] == "cpu" and report["graph_form_max_abs_diff"] < 1e-5
 
@@ -379,7 +386,8 @@ def test_int8_is_quantized_from_the_planar_form(exported, tmp_path):
     """The int8 file comes from the CPU form made for it: DPAA in 2-D with its channel means as 1x1 convs
     that are quantized, the stem as one conv per sensor behind float Slices (so it is quantized too);
     ONNX Runtime then keeps its NHWC int8 layout through DPAA (the 1-D form cost two Transposes per
-    block) and pools in uint8 NHWC, DPAA's time pools too; the same bits at every batch size (what the reckoner's batching needs)."""
+    block) and pools in uint8 NHWC, DPAA's time pools too; the same bits at every batch size (what the
+    reckoner's batching needs)."""
     *_, out, manifest = exported
     q = _entry(manifest, "int8")["quantization"]
     assert q["source_graph_form"] == "cpu-int8"

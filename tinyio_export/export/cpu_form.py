@@ -119,10 +119,11 @@ def linear_from_conv1x1(conv: nn.Conv1d) -> nn.Linear:
 class StreamlinedDPAA(nn.Module):
     """DPAA on [B, C, L] with the same weights, in the ops ONNX Runtime's CPU provider runs fastest.
 
-    Measured at TinyIO's sizes (docs/performance.md): a 1x1 Conv1d on [B, C, 2] loops over the batch
-    (55 us at batch 64), a Gemm on the [2B, C] rows does not (19 us); a broadcast Add of [B, C, 1] and
-    [B, 1, L] costs ~220 us at batch 64 and a Mul of [B, C, 1] by a scalar ~140 us (spans of one element),
-    while the same sum as a K = 2 product [alpha w_c | 1] @ [1 ; beta w_t] costs ~100 us.
+    In a batch-64 profile at stage 3's sizes (docs/performance.md, `benchmarks/bench_dpaa_ops.py`): a 1x1
+    Conv1d on [B, C, 2] loops over the batch (55 us), a Gemm on the [2B, C] rows does not (15 us); the
+    broadcast Add of [B, C, 1] and [B, 1, L] took ~220 us and the Mul of [B, C, 1] by alpha ~140 us (ORT
+    walks it in spans of one element), the same sum as a K = 2 product [alpha w_c | 1] @ [1 ; beta w_t]
+    ~60 us.
     """
 
     def __init__(self, dpaa: DPAA) -> None:
