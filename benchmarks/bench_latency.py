@@ -7,7 +7,8 @@ threads for each artifact of a deploy/export folder (run `tinyio-export deploy` 
 for the training-form TinyIO (three branches + BN, not fused) exported to ONNX the same way, each as a
 ratio to R-ResNet; file sizes; the targets' ratios, each also per round (paired: both models timed in the
 same round, so load drifting over the run cancels) as median [min, max]; and the deploy model's achieved
-multiply-accumulate rate against this CPU's peak (nominal AVX-512 FMA peak, and a measured large-SGEMM rate). Not a test: figures, no asserts.
+multiply-accumulate rate against this CPU's peak (nominal AVX-512 FMA peak, and a measured large-SGEMM
+rate). Not a test: figures, no asserts.
 """
 from __future__ import annotations
 
@@ -111,7 +112,7 @@ def sgemm_gmacs(threads: int) -> float:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--artifacts", default="artifacts", help="a deploy/export output folder (with manifest.json)")
-    parser.add_argument("--runs", type=int, default=200, 
+    parser.add_argument("--runs", type=int, default=200,
                         help="runs per model at batch 1, over all rounds (default 200)")
     parser.add_argument("--rounds", type=int, default=ROUNDS, help=f"interleaved rounds (default {ROUNDS})")
     parser.add_argument("--checkpoint", default=None,

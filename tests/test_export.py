@@ -344,7 +344,8 @@ def test_the_exported_onnx_runs_its_conv_blocks_as_2d(exported):
     mixes = [n for n in model.graph.node if n.op_type == "MatMul" and not consts & set(n.input)]
     assert len(mixes) == blocks and conv_ranks.count(3) == blocks  # the 1-D convs left: DPAA's temporal conv
     assert sum(n.op_type == "Gemm" for n in model.graph.node) >= 2 * blocks
-    assert not any(n.op_type == "Add" and not consts & set(n.input) for n in model.graph.node), "a broadcast Add is back"
+    broadcast_adds = [n for n in model.graph.node if n.op_type == "Add" and not consts & set(n.input)]
+    assert not broadcast_adds, "DPAA's broadcast Add is back"
     report = _entry(read_manifest(out), "onnx")["onnx_export"]
     assert report["graph_form"] == "cpu" and report["graph_form_max_abs_diff"] < 1e-5
 

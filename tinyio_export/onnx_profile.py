@@ -4,11 +4,11 @@ Counted on the ONNX graph with shapes inferred at batch 1 (the torch profile's i
 
 * MACs: Conv (output elements x C_in/groups x kernel), Gemm and MatMul with a weight (output
   elements x the contracted length), bias excluded; a MatMul of two activations (the CPU form's DPAA
-  writes its broadcast sum so) is 0, as thop counts only layers. FLOPs (thop-style) = MACs + BatchNormalization 4 per output
-  element + the temporal pools: a ReduceMean/ReduceMax over the last axis (time) of a [B, C, L]
-  (or planar [B, C, 1, L]) tensor, or a pool whose window spans the whole last axis
-  and nothing else (the mobile graph's Average/MaxPool over (1, L)), counts (L + 1) per output element, as thop counts
-  the adaptive pools the paper uses. Everything else (ReLU, MaxPool, Sigmoid, Add/Mul, the channel
+  writes its broadcast sum so) is 0, as thop counts only layers. FLOPs (thop-style) = MACs +
+  BatchNormalization 4 per output element + the temporal pools: a ReduceMean/ReduceMax over the last
+  axis (time) of a [B, C, L] (or planar [B, C, 1, L]) tensor, or a pool whose window spans the whole
+  last axis and nothing else (the mobile graph's Average/MaxPool over (1, L)), counts (L + 1) per
+  output element, as thop counts the adaptive pools the paper uses. Everything else (ReLU, MaxPool, Sigmoid, Add/Mul, the channel
   mean/max, Reshape, Q/DQ, Cast) is 0.
 * Params: elements of the initializers that are the weight or bias of a Conv, ConvTranspose, Gemm,
   MatMul or BatchNormalization (scale and bias; running mean/var are buffers, as in torch), each

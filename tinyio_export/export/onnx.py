@@ -271,8 +271,8 @@ def channel_means_as_matmul(proto: Any) -> int:
     drift apart by ~1e-8 m; a product with a constant gives the same bits at every batch size. A [B, C, L]
     input becomes MatMul(ones(1, C) / C, x) (`channel_mean_matmul_*`, kept float by int8), a [B, C, 1, L]
     one (the int8 source's planar DPAA) a 1x1 Conv with weight 1/C and no bias (`channel_mean_conv_*`,
-    which int8 quantizes like the convs around it). The profiler counts both as the mean they are. Returns the number
-    of nodes rewritten.
+    which int8 quantizes like the convs around it). The profiler counts both as the mean they are.
+    Returns the number of nodes rewritten.
     """
     import onnx
     from onnx import helper, numpy_helper
