@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import csv
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional
 
@@ -40,12 +40,16 @@ class Recording:
 
     ``t`` (N,) s; ``gyro``, ``accel`` (N,3) device frame; ``game_rv`` (N,4)
     (w,x,y,z); ``rotor`` (4,) or None (identity); ``gt_t`` (G,), ``gt_xy``
-    (G,2) ground truth or None.
+    (G,2) ground truth or None; ``gt_kind`` says what the ground truth is:
+    ``"dense"`` (a position at every frame: ATE/RTE/PDE) or ``"waypoints"``
+    (sparse marked positions in a map frame: :func:`metrics.waypoint_metrics`).
+    ``meta``: reader-specific facts worth reporting (Android logs: the
+    orientation sensor used, lines per type, ...).
     """
 
     name: str
     path: Path
-    kind: str  # "ronin" or "csv"
+    kind: str  # "ronin", "csv" or "android"
     t: np.ndarray
     gyro: np.ndarray
     accel: np.ndarray
@@ -54,6 +58,8 @@ class Recording:
     gt_t: Optional[np.ndarray] = None
     gt_xy: Optional[np.ndarray] = None
     malformed_rows: int = 0
+    gt_kind: str = "dense"
+    meta: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -69,7 +75,9 @@ class Recording:
 
 
 def read_recording(path) -> Recording:
-    """Read a RoNIN sequence (folder, ``data.hdf5``, ``info.json``) or a CSV file.
+    """Read a RoNIN sequence (folder, ``data.hdf5``, ``info.json``), an Android sensor log
+    (:mod:`tinyio_runtime.android`; recognised by its first lines, or by a ``.txt``/``.log``/``.gz`` name)
+    or a CSV file.
 
     Raises :class:`RecordingError` with a one-line message if it cannot be used.
     """
@@ -78,7 +86,22 @@ def read_recording(path) -> Recording:
         raise RecordingError(f"{p}: no such file or directory")
     if p.is_dir() or p.suffix.lower() in (".hdf5", ".h5") or p.name == "info.json":
         return read_ronin_recording(p)
+    from . import android
+
+    if android.sniff_android_log(p) or (p.suffix.lower() in android.LOG_SUFFIXES and not _sniff_csv(p)):
+        return android.read_android_log(p)
     return read_csv_recording(p)
+
+
+def _sniff_csv(path: Path) -> bool:
+    """Does the first line look like this module's CSV header (so a ``.txt`` CSV stays a CSV)?"""
+    try:
+        with open(path, "rb") as f:
+            first = f.readline(4096).decode("utf-8", "replace")
+    except OSError:
+        return False
+    header = {h.strip().lstrip("#").strip() for h in first.split(",")}
+    return all(c in header for c in CSV_COLUMNS)
 
 
 def read_ronin_recording(path) -> Recording:
