@@ -43,7 +43,15 @@ from .ronin import (  # noqa: F401
 # DeadReckoner: added here by the streaming-runtime module (e.g. `from .reckoner import DeadReckoner`).
 from .model import ModelInfo, ModelMetadataError, load_session, read_model_info, run_windows  # noqa: E402,F401
 from .resample import StreamResampler, resample  # noqa: E402,F401
-from .reckoner import DeadReckoner, ReckonerStats, reckon_offline, to_model_frame  # noqa: E402,F401
+from .reckoner import (  # noqa: E402,F401
+    DeadReckoner,
+    ReckonerStats,
+    grid_segments,
+    model_features,
+    model_windows,
+    reckon_offline,
+    to_model_frame,
+)
 from .io import (  # noqa: E402,F401
     Recording,
     RecordingError,

@@ -609,37 +609,10 @@ def reckon_offline(model_path, t, gyro, accel, game_rv, *, step: Optional[int] =
     session = load_session(model_path, providers=providers, threads=threads)
     info = read_model_info(session, window=window, step=step, sample_rate_hz=sample_rate_hz)
     W, S, rate = info.window, info.step, info.sample_rate_hz
-    rot = _normalize_rotor(rotor)
-    t, gyro, accel, q = _check_arrays(t, gyro, accel, game_rv)
     stats = ReckonerStats()
-    idx, gap, prev = _validate(t, gyro, accel, q, -math.inf, float(quat_norm_tol), float(max_gap_s), stats)
-    windows, stamps = [], []
-    n_acc = idx.shape[0]
-    a = 0
-    for c in np.flatnonzero(gap).tolist() + [n_acc]:
-        s, e = a, c
-        a = c
-        if c < n_acc:
-            stats.gaps += 1
-            if len(stats.gap_events) < MAX_GAP_EVENTS:
-                stats.gap_events.append((float(prev[c]), float(t[idx[c]])))
-        if e <= s:
-            continue
-        stats.segments += 1
-        sel = idx[s:e]
-        tg, g, ac, qg = StreamResampler(rate).push_many(t[sel], gyro[sel], accel[sel], q[sel])
-        stats.resampled += tg.shape[0]
-        n = tg.shape[0]
-        if n < W:
-            continue
-        F = to_model_frame(rot, g, ac, qg).astype(np.float32)
-        ends = np.arange(W - 1, n, S)
-        view = np.lib.stride_tricks.sliding_window_view(F, W, axis=0)  # (n-W+1, 6, W)
-        windows.append(view[ends - (W - 1)])
-        stamps.append(tg[ends])
-    if windows:
-        X = np.concatenate(windows)
-        ts = np.concatenate(stamps)
+    X, ts = _segment_windows(grid_segments(t, gyro, accel, game_rv, rate, rotor=rotor, max_gap_s=max_gap_s,
+                                           quat_norm_tol=quat_norm_tol, stats=stats), W, S)
+    if X.shape[0]:
         V = run_windows(session, X, info, max_batch=max_batch, min_batch=2)
     else:
         ts = np.zeros(0)
@@ -662,3 +635,77 @@ def reckon_offline(model_path, t, gyro, accel, game_rv, *, step: Optional[int] =
     if return_stats:
         return t_est, pos, stats
     return t_est, pos
+
+
+def grid_segments(t, gyro, accel, game_rv, rate_hz: float, *, rotor=None, max_gap_s: float = 0.5,
+                  quat_norm_tol: float = 0.1, stats: Optional[ReckonerStats] = None):
+    """The model's input as the reckoner builds it, one uniform-grid segment at a time.
+
+    Validates like :class:`DeadReckoner` (bad samples dropped, counted in ``stats`` when given), splits at
+    gaps longer than ``max_gap_s``, resamples each segment with :class:`StreamResampler` and rotates it
+    with :func:`to_model_frame` (``rotor`` a quaternion or None for identity). Yields ``(t_grid (n,),
+    features (n, 6) float64)`` per segment; the reckoner's float32 ring holds exactly ``features`` cast to
+    float32.
+    """
+    rot = _normalize_rotor(rotor)
+    t, gyro, accel, q = _check_arrays(t, gyro, accel, game_rv)
+    stats = stats if stats is not None else ReckonerStats()
+    idx, gap, prev = _validate(t, gyro, accel, q, -math.inf, float(quat_norm_tol), float(max_gap_s), stats)
+    n_acc = idx.shape[0]
+    a = 0
+    for c in np.flatnonzero(gap).tolist() + [n_acc]:
+        s, e = a, c
+        a = c
+        if c < n_acc:
+            stats.gaps += 1
+            if len(stats.gap_events) < MAX_GAP_EVENTS:
+                stats.gap_events.append((float(prev[c]), float(t[idx[c]])))
+        if e <= s:
+            continue
+        stats.segments += 1
+        sel = idx[s:e]
+        tg, g, ac, qg = StreamResampler(rate_hz).push_many(t[sel], gyro[sel], accel[sel], q[sel])
+        stats.resampled += tg.shape[0]
+        yield tg, to_model_frame(rot, g, ac, qg)
+
+
+def model_features(rec, rate_hz: float = 200.0, *, max_gap_s: float = 0.5,
+                   quat_norm_tol: float = 0.1) -> Tuple[np.ndarray, np.ndarray]:
+    """A :class:`~tinyio_runtime.io.Recording` as the model sees it: ``(t_grid (N,), features (N, 6))``.
+
+    float64 features ``[gyro xyz, accel xyz]`` in the model frame (``rec.rotor * game_rv``, identity when
+    ``rec.rotor`` is None) on the uniform ``rate_hz`` grid, exactly what :class:`DeadReckoner` streams
+    (see :func:`grid_segments`). Segments separated by gaps are concatenated (``t_grid`` jumps there);
+    :func:`model_windows` gives windows that never straddle a gap.
+    """
+    parts = list(grid_segments(rec.t, rec.gyro, rec.accel, rec.game_rv, rate_hz, rotor=rec.rotor,
+                               max_gap_s=max_gap_s, quat_norm_tol=quat_norm_tol))
+    if not parts:
+        return np.zeros(0), np.zeros((0, 6))
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def model_windows(rec, window: int = 200, step: int = 10, rate_hz: float = 200.0, *, max_gap_s: float = 0.5,
+                  quat_norm_tol: float = 0.1) -> Tuple[np.ndarray, np.ndarray]:
+    """The windows :class:`DeadReckoner` runs the model on for ``rec``: ``(X (M, 6, window) float32,
+    t_end (M,))``, ``t_end`` the time of each window's last grid sample (where the reckoner stamps the
+    position it integrates). Windows start a new count after every gap, as in the reckoner.
+    """
+    return _segment_windows(grid_segments(rec.t, rec.gyro, rec.accel, rec.game_rv, rate_hz, rotor=rec.rotor,
+                                          max_gap_s=max_gap_s, quat_norm_tol=quat_norm_tol), window, step)
+
+
+def _segment_windows(segments, window: int, step: int) -> Tuple[np.ndarray, np.ndarray]:
+    """Float32 windows ``(M, 6, window)`` every ``step`` grid samples of each segment, and their end times."""
+    windows, stamps = [], []
+    for tg, F in segments:
+        n = tg.shape[0]
+        if n < window:
+            continue
+        ends = np.arange(window - 1, n, step)
+        view = np.lib.stride_tricks.sliding_window_view(F.astype(np.float32), window, axis=0)  # (n-W+1, 6, W)
+        windows.append(view[ends - (window - 1)])
+        stamps.append(tg[ends])
+    if not windows:
+        return np.zeros((0, 6, window), np.float32), np.zeros(0)
+    return np.concatenate(windows), np.concatenate(stamps)
