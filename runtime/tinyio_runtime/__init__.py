@@ -21,6 +21,7 @@ from .frames import (  # noqa: F401
     yaw_quat,
 )
 from .metrics import (  # noqa: F401
+    align_2d,
     ate,
     interpolate_positions,
     pde,
@@ -28,6 +29,7 @@ from .metrics import (  # noqa: F401
     rte,
     stream_trajectory,
     trajectory_metrics,
+    waypoint_metrics,
 )
 from .ronin import (  # noqa: F401
     RoninSequence,

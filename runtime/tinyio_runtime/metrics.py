@@ -12,6 +12,11 @@ Both ``est`` and ``gt`` passed to the metrics are ``(N, 2)`` (or ``(N, D)``)
 positions sampled at the *same* times (RoNIN: every IMU frame of the
 sequence, the output of :func:`ronin_trajectory`).
 
+Sparse ground truth (waypoints a surveyor marked while walking, in a floor map's frame, which is not the
+estimate's east-north-up frame): :func:`waypoint_metrics` -- the error at the waypoints after the best
+2-D rotation + translation (:func:`align_2d`), the path-length ratio, and the zero-velocity baseline
+aligned the same way.
+
 Two ways to turn per-window velocities into positions:
 
 * :func:`ronin_trajectory` -- RoNIN's ``recon_traj_with_preds`` (positions
@@ -32,6 +37,10 @@ __all__ = [
     "stream_trajectory",
     "interpolate_positions",
     "trajectory_metrics",
+    "align_2d",
+    "apply_align",
+    "path_length",
+    "waypoint_metrics",
 ]
 
 
@@ -171,4 +180,94 @@ def trajectory_metrics(est, gt, frames_per_minute: int = 12000) -> dict:
         "ate": ate(est, gt),
         "rte": rte(est, gt, frames_per_minute=frames_per_minute),
         "pde": pde(est, gt),
+    }
+
+
+def align_2d(est_xy, gt_xy):
+    """The proper rotation ``R`` (2, 2) and translation ``t`` (2,) minimising ``sum ||R est + t - gt||^2``.
+
+    Kabsch / Umeyama without scale, closed form in 2-D: on centred points the best angle is
+    ``atan2(sum(est x gt), sum(est . gt))``, so ``det R = +1`` always (never a reflection). ``est_xy``,
+    ``gt_xy``: ``(N, 2)`` corresponding points, ``N >= 1`` (one point, or all estimates equal: ``R = I``
+    and ``t`` moves the estimates' centroid onto the ground truth's).
+    """
+    est, gt = _pair(est_xy, gt_xy)
+    if est.shape[1] != 2:
+        raise ValueError(f"align_2d needs (N, 2) points, got {est.shape}")
+    ce, cg = est.mean(axis=0), gt.mean(axis=0)
+    e, g = est - ce, gt - cg
+    cross = float(np.sum(e[:, 0] * g[:, 1] - e[:, 1] * g[:, 0]))
+    dot = float(np.sum(e[:, 0] * g[:, 0] + e[:, 1] * g[:, 1]))
+    theta = np.arctan2(cross, dot)  # atan2(0, 0) = 0: the identity when there is nothing to turn
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.array([[c, -s], [s, c]])
+    return rot, cg - rot @ ce
+
+
+def apply_align(rot, t, xy) -> np.ndarray:
+    """``R xy + t`` for points ``xy`` (N, 2) (the transform :func:`align_2d` returns)."""
+    return np.asarray(xy, dtype=np.float64) @ np.asarray(rot, dtype=np.float64).T + np.asarray(t, np.float64)
+
+
+def path_length(xy) -> float:
+    """Length of the polyline through ``xy`` (N, 2), metres."""
+    xy = np.asarray(xy, dtype=np.float64)
+    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1))) if xy.shape[0] > 1 else 0.0
+
+
+def waypoint_metrics(t_est, pos_est, wp_t, wp_xy) -> dict:
+    """Error of a trajectory against sparse waypoints, after the best 2-D rotation + translation.
+
+    ``t_est`` (M,) increasing, ``pos_est`` (M, 2); ``wp_t`` (W,) increasing, ``wp_xy`` (W, 2). Uses the
+    waypoints inside ``[t_est[0], t_est[-1]]`` (at least 2, else ``ValueError``), the estimate linearly
+    interpolated at their times, aligned onto them with :func:`align_2d`. Returns:
+
+    * ``waypoint_error`` -- mean distance at the waypoints after alignment (m); also ``_median``, ``_rms``;
+    * ``zero_velocity_error`` -- the same for the walker standing at the first waypoint (aligned the same
+      way, i.e. at the waypoints' centroid), and ``error_ratio = waypoint_error / zero_velocity_error``
+      (< 1: better than standing still);
+    * ``path_length_ratio`` -- the estimate's length, sampled at the waypoint times, over the waypoint
+      polyline's length: the headline, because both are chords between the same instants (the surveyor
+      walked mostly straight between waypoints; the full estimate also counts the sway in between, which
+      the polyline cuts off); ``path_length_ratio_full`` -- the full estimate between the first and last
+      used waypoint times over the same polyline length;
+    * ``waypoints`` (count used), ``path_length_m`` (polyline), ``rotation_deg``, ``translation`` (the
+      alignment, map frame).
+    """
+    t_est = np.asarray(t_est, dtype=np.float64).reshape(-1)
+    pos_est = np.asarray(pos_est, dtype=np.float64)
+    wp_t = np.asarray(wp_t, dtype=np.float64).reshape(-1)
+    wp_xy = np.asarray(wp_xy, dtype=np.float64)
+    if wp_xy.shape != (wp_t.shape[0], 2):
+        raise ValueError(f"wp_xy must be (len(wp_t), 2), got {wp_xy.shape}")
+    if t_est.shape[0] == 0:
+        raise ValueError("empty trajectory")
+    inside = (wp_t >= t_est[0]) & (wp_t <= t_est[-1])
+    if np.count_nonzero(inside) < 2:
+        raise ValueError(f"{np.count_nonzero(inside)} waypoint(s) inside the estimate's time span; need 2")
+    wt, gt = wp_t[inside], wp_xy[inside]
+    est = interpolate_positions(t_est, pos_est, wt)
+    rot, shift = align_2d(est, gt)
+    err = np.linalg.norm(apply_align(rot, shift, est) - gt, axis=1)
+    standing = np.repeat(gt[:1], gt.shape[0], axis=0)
+    zr, zt = align_2d(standing, gt)
+    zero_err = np.linalg.norm(apply_align(zr, zt, standing) - gt, axis=1)
+    length = path_length(gt)
+    span = (t_est > wt[0]) & (t_est < wt[-1])
+    full = np.concatenate([est[:1], pos_est[span], est[-1:]])
+    ratio = (lambda a: a / length if length > 0 else float("nan"))
+    zero_mean = float(np.mean(zero_err))
+    mean_err = float(np.mean(err))
+    return {
+        "waypoint_error": mean_err,
+        "waypoint_error_median": float(np.median(err)),
+        "waypoint_error_rms": float(np.sqrt(np.mean(err**2))),
+        "zero_velocity_error": zero_mean,
+        "error_ratio": mean_err / zero_mean if zero_mean > 0 else float("nan"),
+        "path_length_ratio": ratio(path_length(est)),
+        "path_length_ratio_full": ratio(path_length(full)),
+        "path_length_m": length,
+        "waypoints": int(wt.shape[0]),
+        "rotation_deg": float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0]))),
+        "translation": [float(shift[0]), float(shift[1])],
     }
