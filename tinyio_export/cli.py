@@ -99,32 +99,42 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------------- train
-def _load_windows(path: str, window: int, step: int):
+def _load_sources(paths: list[str]):
     from tinyio_runtime.ronin import SequenceFormatError
 
-    from .data.windows import load_window_set
+    from .data.training_set import DataSourceError, find_sources
 
     try:
-        return load_window_set(path, window, step)
-    except SequenceFormatError as exc:
-        raise UsageError(str(exc)) from None
+        return find_sources(paths)
+    except (SequenceFormatError, DataSourceError) as exc:
+        raise UsageError(str(exc).splitlines()[0]) from None
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from .data.windows import window_set
+    from .checkpoint import load_checkpoint
+    from .data.training_set import DataSourceError, windows_of
     from .train import TrainSettings, train
 
-    data = _load_windows(args.data, 200, args.step)
+    sources = _load_sources(args.data)
     if args.val_data:
-        train_set, val_set = data, _load_windows(args.val_data, 200, args.step)
-    else:  # hold out the last tenth of the sequences (at least one) for validation
-        from tinyio_runtime.ronin import load_sequences
-
-        seqs = load_sequences(args.data)
-        if len(seqs) < 2:
-            raise UsageError("need --val-data, or at least two sequences in --data to hold one out")
-        n_val = max(1, len(seqs) // 10)
-        train_set, val_set = window_set(seqs[:-n_val], 200, args.step), window_set(seqs[-n_val:], 200, args.step)
+        train_sources, val_sources = sources, _load_sources(args.val_data)
+    else:  # hold out the last tenth of the sequences and of the walks (at least one each) for validation
+        if len(sources.sequences) == 1 or len(sources.walks) == 1 or len(sources) < 2:
+            raise UsageError("need --val-data, or at least two sequences / walks in --data to hold one out")
+        train_sources, val_sources = sources.split_last(0.1)
+    for path, reason in sources.skipped:
+        print(f"tinyio-export train: skipped {path}: {reason}", file=sys.stderr)
+    try:
+        train_set, val_set = windows_of(train_sources, 200, args.step), windows_of(val_sources, 200, args.step)
+    except DataSourceError as exc:
+        raise UsageError(str(exc)) from None
+    init_state, config = None, None
+    if args.init:
+        start = load_checkpoint(args.init)
+        if start.form != "train":
+            raise UsageError(f"{args.init}: a {start.form}-form checkpoint cannot be fine-tuned (RepBlocks fused); "
+                             "give the training-form checkpoint")
+        init_state, config, args.arch = start.model.state_dict(), start.config, start.config.arch
     settings = TrainSettings(arch=args.arch, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                              seed=args.seed, threads=args.threads, plateau_patience=args.patience,
                              max_batches_per_epoch=args.max_batches)
@@ -132,9 +142,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if out.exists() and not (args.force or args.resume):
         raise UsageError(f"{out} exists; pass --force to overwrite it (or --resume to continue its run)")
     try:
-        provenance = {"data": str(args.data), "val_data": args.val_data, "windows": len(train_set),
-                      "step": args.step, "command": "tinyio-export " + " ".join(sys.argv[1:])}
-        result = train(train_set, val_set, out, settings, resume=args.resume, provenance=provenance)
+        provenance = {"data": list(args.data), "val_data": args.val_data, "windows": len(train_set),
+                      "real_walks": len(train_sources.walks), "sequences": len(train_sources.sequences),
+                      "init": args.init, "step": args.step, "command": "tinyio-export " + " ".join(sys.argv[1:])}
+        result = train(train_set, val_set, out, settings, resume=args.resume, provenance=provenance,
+                       config=config, init_state=init_state)
     except ValueError as exc:  # empty data, a resume file of other settings
         raise UsageError(str(exc)) from None
     if args.json:
@@ -239,11 +251,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("train", help="train or fine-tune TinyIO / R-ResNet on RoNIN-layout data",
+    p = sub.add_parser("train", help="train or fine-tune TinyIO / R-ResNet on RoNIN-layout data and phone logs",
                        description="Adam, MSE, ReduceLROnPlateau; stops when the learning rate falls below 1e-6 "
                                    "or at --epochs. Resumable (--resume) and deterministic for a seed on CPU.")
-    p.add_argument("--data", required=True, help="folder of RoNIN-layout sequences")
-    p.add_argument("--val-data", help="validation sequences (default: the last tenth of --data)")
+    p.add_argument("--data", required=True, action="append",
+                   help="folder of RoNIN-layout sequences and/or Android sensor logs with waypoints (searched "
+                        "recursively); repeat to mix several")
+    p.add_argument("--val-data", action="append",
+                   help="validation data, same kinds, repeatable (default: the last tenth of --data)")
+    p.add_argument("--init", help="fine-tune: start from this training-form checkpoint (its layout and arch)")
     p.add_argument("--out", required=True, help="checkpoint to write")
     p.add_argument("--arch", choices=["tinyio", "r-resnet"], default="tinyio")
     p.add_argument("--epochs", type=int, default=40)

@@ -50,11 +50,12 @@ def _evaluate_loss(model: nn.Module, data: WindowSet, batch_size: int) -> float:
 def train(
     train_data: WindowSet, val_data: WindowSet, out: str | os.PathLike, settings: TrainSettings,
     *, resume: bool = False, provenance: dict[str, Any] | None = None, progress: bool | None = None,
-    config: ModelConfig | None = None,
+    config: ModelConfig | None = None, init_state: dict[str, torch.Tensor] | None = None,
 ) -> dict[str, Any]:
     """Train a fresh model (or resume), write the best-validation model to `out`; returns the history.
 
-    `config` defaults to the paper's layout of `settings.arch`.
+    `config` defaults to the paper's layout of `settings.arch`; `init_state` (a training-form state_dict of
+    that config) starts from trained weights instead of a random init: fine-tuning. A resume file wins over it.
     """
     config = config or default_config(settings.arch)
     if len(train_data) == 0 or len(val_data) == 0:
@@ -64,6 +65,8 @@ def train(
     torch.set_num_threads(settings.threads)
     torch.manual_seed(settings.seed)
     model = build_model(config)
+    if init_state is not None:
+        model.load_state_dict(init_state)
     optimizer = torch.optim.Adam(model.parameters(), lr=settings.lr)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer, mode="min", factor=settings.plateau_factor, patience=settings.plateau_patience)

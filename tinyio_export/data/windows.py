@@ -59,3 +59,21 @@ def rotate_horizontally(x: np.ndarray, y: np.ndarray, angles: np.ndarray) -> tup
     vx, vy = y[:, 0].copy(), y[:, 1].copy()
     y = np.stack([c[:, 0] * vx - s[:, 0] * vy, s[:, 0] * vx + c[:, 0] * vy], axis=1).astype(np.float32)
     return x.astype(np.float32), y
+
+
+def concat_window_sets(sets: list[WindowSet]) -> WindowSet:
+    """One WindowSet over several (same window length), e.g. simulated and real walks mixed."""
+    sets = [s for s in sets if len(s.features)]
+    if not sets:
+        raise ValueError("no windows to concatenate")
+    window = sets[0].window
+    if any(s.window != window for s in sets):
+        raise ValueError("window sets of different window lengths cannot be mixed")
+    features, targets, index, names, offset = [], [], [], [], 0
+    for s in sets:
+        features += s.features
+        targets += s.targets
+        names += s.names
+        index.append(s.index + np.array([offset, 0]))
+        offset += len(s.features)
+    return WindowSet(features, targets, np.concatenate(index), window, names)
