@@ -5,9 +5,14 @@
 
 Streams the recording through :class:`~tinyio_runtime.reckoner.DeadReckoner`
 and writes CSV ``t,x,y`` (first row: the origin, one step before the first
-estimate).  With ground truth (RoNIN sequence, or CSV ``gt_x,gt_y`` columns)
-the trajectory starts at the ground-truth position and ATE / RTE / PDE are
-printed (estimate interpolated to the ground-truth times it covers).
+estimate).  With dense ground truth (RoNIN sequence, or CSV ``gt_x,gt_y``
+columns) the trajectory starts at the ground-truth position and ATE / RTE /
+PDE are printed (estimate interpolated to the ground-truth times it covers).
+With waypoints (an Android sensor log's ``TYPE_WAYPOINT`` lines) it starts at
+the waypoints' position at that time and the waypoint metrics are printed
+(:func:`~tinyio_runtime.metrics.waypoint_metrics`); the CSV keeps the
+estimate's own east-north-up frame (no ground truth used beyond the start),
+the plot shows it aligned onto the map frame with the waypoints numbered.
 
 Exit status: 0 ok, 2 unusable input or model (one-line error on stderr).
 """
@@ -16,12 +21,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
 from typing import List, Optional
 
 
+from . import metrics
 from .io import RecordingError, read_recording, write_trajectory_csv
 from .model import ModelMetadataError
 from .reckoner import DeadReckoner
@@ -61,7 +68,8 @@ def _parser() -> argparse.ArgumentParser:
         description="Dead-reckon an IMU recording with an exported TinyIO ONNX model (streaming, ONNX Runtime).")
     p.add_argument("model", help="exported TinyIO .onnx model")
     p.add_argument("--input", "-i", required=True,
-                   help="RoNIN sequence folder / data.hdf5, or CSV t,gx,gy,gz,ax,ay,az,qw,qx,qy,qz[,gt_x,gt_y]")
+                   help="RoNIN sequence folder / data.hdf5, an Android sensor log (.txt/.txt.gz, Indoor Location "
+                        "Competition format), or CSV t,gx,gy,gz,ax,ay,az,qw,qx,qy,qz[,gt_x,gt_y]")
     p.add_argument("--out", "-o", required=True, help="output trajectory CSV (t,x,y)")
     p.add_argument("--plot", help="also draw the trajectory (over ground truth) to this image (matplotlib)")
     p.add_argument("--step", type=int, help="inference step in samples (default: model metadata)")
@@ -83,16 +91,25 @@ def _error(msg: str) -> int:
     return 2
 
 
-def _plot(path, t_est, pos, rec, title):
+def _plot(path, t_est, pos, rec, title, res=None):
     import matplotlib  # noqa: PLC0415 (lazy: optional)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
     fig, ax = plt.subplots(figsize=(6, 6))
-    if rec.has_gt:
+    label = "TinyIO (ONNX Runtime)"
+    if rec.has_gt and rec.gt_kind == "waypoints":
+        if res:  # onto the map frame with the best rotation + translation the metrics used
+            pos = metrics.apply_align(_rotation(res["rotation_deg"]), res["translation"], pos)
+            label += f", aligned (rotated {res['rotation_deg']:.0f} deg)"
+        ax.plot(rec.gt_xy[:, 0], rec.gt_xy[:, 1], "-", color="0.5", lw=0.6)
+        ax.plot(rec.gt_xy[:, 0], rec.gt_xy[:, 1], "ks", ms=4, label="waypoints (ground truth)")
+        for k, (x, y) in enumerate(rec.gt_xy, start=1):
+            ax.annotate(str(k), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    elif rec.has_gt:
         ax.plot(rec.gt_xy[:, 0], rec.gt_xy[:, 1], "k-", lw=1.2, label="ground truth")
-    ax.plot(pos[:, 0], pos[:, 1], "-", color="tab:red", lw=1.2, label="TinyIO (ONNX Runtime)")
+    ax.plot(pos[:, 0], pos[:, 1], "-", color="tab:red", lw=1.2, label=label)
     ax.plot(pos[:1, 0], pos[:1, 1], "o", color="tab:green", label="start")
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x [m]")
@@ -103,6 +120,22 @@ def _plot(path, t_est, pos, rec, title):
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def _rotation(deg: float):
+    import numpy as np  # noqa: PLC0415
+
+    a = math.radians(deg)
+    return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+
+
+def format_waypoint_metrics(res: dict) -> str:
+    """One line of waypoint metrics for a terminal."""
+    return (f"waypoint error {res['waypoint_error']:.2f} m (median {res['waypoint_error_median']:.2f}, "
+            f"RMS {res['waypoint_error_rms']:.2f}) vs zero velocity {res['zero_velocity_error']:.2f} m "
+            f"(ratio {res['error_ratio']:.2f}); path length ratio {res['path_length_ratio']:.2f} at the "
+            f"waypoints ({res['path_length_ratio_full']:.2f} full estimate); {res['waypoints']} waypoints, "
+            f"{res['path_length_m']:.1f} m, map rotation {res['rotation_deg']:.1f} deg")
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -154,10 +187,13 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     if args.plot:
         title = f"{rec.name}  ({os.path.basename(str(args.model))})"
-        if res:
+        if res and "waypoint_error" in res:
+            title += (f"\nwaypoint error {res['waypoint_error']:.2f} m (zero velocity "
+                      f"{res['zero_velocity_error']:.2f} m)  path length ratio {res['path_length_ratio']:.2f}")
+        elif res:
             title += f"\nATE {res['ate']:.2f} m  RTE {res['rte']:.2f} m  PDE {res['pde']:.3f}"
         try:
-            _plot(args.plot, t_est, pos, rec, title)
+            _plot(args.plot, t_est, pos, rec, title, res)
         except (OSError, ValueError) as exc:
             return _error(f"{args.plot}: cannot draw the plot ({exc})")
 
@@ -166,7 +202,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         "model": str(args.model), "input": str(args.input), "kind": rec.kind, "out": str(args.out),
         "plot": args.plot, "samples": n, "duration_s": duration, "estimates": int(est.shape[0]),
         "window": rk.window, "step": rk.step, "sample_rate_hz": rk.rate,
-        "origin": origin.tolist(), "metrics": res, "malformed_rows": rec.malformed_rows,
+        "origin": origin.tolist(), "gt_kind": rec.gt_kind if rec.has_gt else None, "metrics": res,
+        "malformed_rows": rec.malformed_rows, "input_meta": rec.meta,
         "stats": st.as_dict(), "elapsed_s": elapsed,
         "realtime_factor": (duration / elapsed) if elapsed > 0 else None,
     }
@@ -178,7 +215,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(f"wrote {t_est.shape[0]} positions to {args.out}"
           + (f" and the plot to {args.plot}" if args.plot else "")
           + (f"  ({duration / elapsed:.0f}x real time)" if elapsed > 0 else ""))
-    if res:
+    if res and "waypoint_error" in res:
+        print(format_waypoint_metrics(res))
+    elif res:
         print(f"ATE {res['ate']:.3f} m   RTE {res['rte']:.3f} m   PDE {res['pde']:.4f}"
               f"   ({res['gt_points']} ground-truth points)")
     elif rec.has_gt:
@@ -187,7 +226,12 @@ def main(argv: Optional[List[str]] = None) -> int:
         print("no ground truth: no metrics")
     input_report = st.summary()
     if rec.malformed_rows:
-        input_report += f"; malformed CSV rows skipped: {rec.malformed_rows}"
+        what = "lines" if rec.kind == "android" else "CSV rows"
+        input_report += f"; malformed {what} skipped: {rec.malformed_rows}"
+    if rec.meta.get("orientation"):
+        input_report += f"; orientation from {rec.meta['orientation']}"
+    if rec.meta.get("ignored"):
+        input_report += "; ignored " + ", ".join(f"{k} x{n}" for k, n in rec.meta["ignored"].items())
     print(f"input: {input_report}")
     return 0
 

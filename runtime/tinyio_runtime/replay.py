@@ -20,7 +20,10 @@ from .reckoner import DeadReckoner, ReckonerStats
 class ReplayResult:
     """``t_est`` (M+1,) and ``pos`` (M+1, 2): the origin row, one step before the first estimate, then
     one position per inference (the streaming convention), shifted onto the ground truth's start where
-    there is ground truth. ``metrics`` is None without ground truth."""
+    there is ground truth (dense: its position at ``t_est[0]``; waypoints: interpolated between them at
+    ``t_est[0]``, the first waypoint when the estimate starts before it). ``metrics`` is None without
+    ground truth: ATE/RTE/PDE for dense ground truth, :func:`~tinyio_runtime.metrics.waypoint_metrics` for
+    waypoints (``gt_kind`` says which)."""
 
     t_est: np.ndarray
     pos: np.ndarray
@@ -29,6 +32,7 @@ class ReplayResult:
     stats: ReckonerStats
     origin: np.ndarray
     metrics: Optional[dict]
+    gt_kind: str = "dense"
 
     @property
     def realtime_factor(self) -> Optional[float]:
@@ -60,6 +64,15 @@ def score(t_est, pos, gt_t, gt_xy, frames_per_min: Optional[int] = None) -> Opti
     return out
 
 
+def score_waypoints(t_est, pos, wp_t, wp_xy) -> Optional[dict]:
+    """:func:`~tinyio_runtime.metrics.waypoint_metrics` of a streamed trajectory; None when fewer than two
+    waypoints fall inside its time span."""
+    try:
+        return metrics.waypoint_metrics(t_est, pos, wp_t, wp_xy)
+    except ValueError:
+        return None
+
+
 def replay(reckoner: DeadReckoner, rec: Recording, *, chunk_seconds: float = 5.0,
            progress: Optional[Callable[[int], None]] = None) -> Optional[ReplayResult]:
     """Stream ``rec`` through ``reckoner`` in chunks (any chunking gives the same result); None when the
@@ -86,7 +99,10 @@ def replay(reckoner: DeadReckoner, rec: Recording, *, chunk_seconds: float = 5.0
     if rec.has_gt:
         origin = metrics.interpolate_positions(rec.gt_t, rec.gt_xy, t_est[:1])[0]
         pos = pos + origin
-        # RTE over one minute of ground-truth frames: RoNIN's 12000 for RoNIN sequences, else from the gt rate
-        result_metrics = score(t_est, pos, rec.gt_t, rec.gt_xy, 12000 if rec.kind == "ronin" else None)
+        if rec.gt_kind == "waypoints":
+            result_metrics = score_waypoints(t_est, pos, rec.gt_t, rec.gt_xy)
+        else:
+            # RTE over one minute of ground-truth frames: RoNIN's 12000 for RoNIN sequences, else from the gt rate
+            result_metrics = score(t_est, pos, rec.gt_t, rec.gt_xy, 12000 if rec.kind == "ronin" else None)
     return ReplayResult(t_est=t_est, pos=pos, elapsed_s=elapsed, duration_s=rec.duration, stats=reckoner.stats,
-                        origin=origin, metrics=result_metrics)
+                        origin=origin, metrics=result_metrics, gt_kind=rec.gt_kind)
