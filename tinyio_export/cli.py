@@ -149,6 +149,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from tinyio_runtime.ronin import SequenceFormatError, load_sequences
 
+    from .evaluate_recordings import find_android_logs, run_evaluate_command
+
+    if args.data and (Path(args.data).is_file() or find_android_logs(args.data)):
+        return run_evaluate_command(args)  # Android logs (waypoints) or a single recording file
+
     from .console import table
     from .data.bundled import bundled_sequences_dir
     from .evaluate import evaluate_sequences, predictor_for
@@ -263,7 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Per-sequence and mean ATE, RTE and PDE (RoNIN's definitions and "
                                    "trajectory reconstruction) of a .pt checkpoint or an .onnx/.ort file.")
     p.add_argument("model", nargs="?", help="checkpoint or .onnx/.ort (default: the bundled checkpoint)")
-    p.add_argument("--data", help="folder of RoNIN-layout sequences (default: the bundled held-out sequences)")
+    p.add_argument("--data", help="folder of RoNIN-layout sequences (default: the bundled held-out sequences), or "
+                                  "Android sensor logs (a .txt/.txt.gz file or a folder searched recursively: "
+                                  "waypoint metrics per walk and their medians), or one recording file")
     p.add_argument("--baseline", choices=["zero-velocity"], help="evaluate a baseline instead of a model")
     p.add_argument("--step", type=int, default=10)
     p.add_argument("--threads", type=int, default=1)
