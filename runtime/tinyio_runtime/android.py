@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import gzip
 import math
+from array import array
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
@@ -51,6 +52,8 @@ WAYPOINT = "TYPE_WAYPOINT"
 
 # numbers after the type field that a usable line may carry (values, then optional accuracy / extras)
 FIELD_COUNTS = {ACCEL: (3, 4), GYRO: (3, 4), ROTATION: (3, 4, 5), GAME_ROTATION: (3, 4, 5), WAYPOINT: (2,)}
+# numbers kept per line (a rotation vector's 4th, accuracy or w, is kept to tell which; NaN when absent)
+KEPT = {ACCEL: 3, GYRO: 3, ROTATION: 4, GAME_ROTATION: 4, WAYPOINT: 2}
 QUAT_NORM_TOL = 1e-3  # a 4th number that makes |q| = 1 within this is the quaternion's w
 SENSOR_GAP_S = 0.5  # no interpolation across a sensor gap longer than this (the reckoner's default max gap)
 SNIFF_LINES = 64  # lines read to recognise the format
@@ -119,11 +122,12 @@ def _parse_values(parts: List[bytes], counts: Tuple[int, ...]) -> Optional[List[
 
 
 class _LogLines:
-    """Per-type raw records of one log, filled line by line."""
+    """Per-type raw records of one log, filled line by line (flat float64 arrays: 8 bytes a number, less
+    than the text they come from)."""
 
     def __init__(self) -> None:
-        self.times: Dict[str, List[float]] = {k: [] for k in _RECORD_KINDS}
-        self.values: Dict[str, List[List[float]]] = {k: [] for k in _RECORD_KINDS}
+        self.times: Dict[str, array] = {k: array("d") for k in _RECORD_KINDS}
+        self.values: Dict[str, array] = {k: array("d") for k in _RECORD_KINDS}
         self.ignored: Dict[str, int] = {}
         self.malformed = 0
         self.header: Dict[str, str] = {}
@@ -149,7 +153,8 @@ class _LogLines:
             self.malformed += 1  # a rotation vector's x, y, z are a unit quaternion's: |xyz| <= 1
             return
         self.times[kind].append(float(parts[0]) / 1000.0)
-        self.values[kind].append(vals)
+        width = KEPT[kind]
+        self.values[kind].extend((vals + [math.nan] * width)[:width])
 
     def counts(self) -> Dict[str, int]:
         """Lines read per record type (usable and ignored types alike), for messages and reports."""
@@ -175,12 +180,10 @@ def _read_lines(path: Path) -> _LogLines:
     return log
 
 
-def _sorted_unique(t: List[float], v: List[List[float]], width: int) -> Tuple[np.ndarray, np.ndarray, int]:
-    """Sort one stream by time and keep the first line of each repeated time stamp; returns the count dropped."""
-    ta = np.asarray(t, np.float64)
-    va = np.full((len(v), width), np.nan)  # a short line (a rotation vector without its 4th number) stays NaN there
-    for i, row in enumerate(v):
-        va[i, :len(row[:width])] = row[:width]
+def _sorted_unique(log: _LogLines, kind: str) -> Tuple[np.ndarray, np.ndarray, int]:
+    """One stream sorted by time, the first line of each repeated time stamp kept; and the count dropped."""
+    ta = np.frombuffer(log.times[kind], np.float64)
+    va = np.frombuffer(log.values[kind], np.float64).reshape(-1, KEPT[kind])
     order = np.argsort(ta, kind="stable")
     ta, va = ta[order], va[order]
     keep = np.ones(ta.shape[0], bool)
@@ -268,9 +271,9 @@ def read_android_log(path) -> Recording:
         raise RecordingError(_missing_message(p, log, missing))
 
     duplicates = {}
-    t_acc, accel, duplicates[ACCEL] = _sorted_unique(log.times[ACCEL], log.values[ACCEL], 3)
-    t_gyr, gyro, duplicates[GYRO] = _sorted_unique(log.times[GYRO], log.values[GYRO], 3)
-    t_ori, rv, duplicates[orientation] = _sorted_unique(log.times[orientation], log.values[orientation], 4)
+    t_acc, accel, duplicates[ACCEL] = _sorted_unique(log, ACCEL)
+    t_gyr, gyro, duplicates[GYRO] = _sorted_unique(log, GYRO)
+    t_ori, rv, duplicates[orientation] = _sorted_unique(log, orientation)
     q = rotation_vector_to_quat(rv)
     inside = (t_acc >= max(t_gyr[0], t_ori[0])) & (t_acc <= min(t_gyr[-1], t_ori[-1]))
     if np.count_nonzero(inside) < 2:
@@ -281,7 +284,7 @@ def read_android_log(path) -> Recording:
     rec = Recording(name=_recording_name(p), path=p, kind="android", t=t[ok], gyro=g[ok], accel=accel[ok],
                     game_rv=qi[ok], malformed_rows=log.malformed, gt_kind="waypoints")
     if log.times[WAYPOINT]:
-        wt, wxy, duplicates[WAYPOINT] = _sorted_unique(log.times[WAYPOINT], log.values[WAYPOINT], 2)
+        wt, wxy, duplicates[WAYPOINT] = _sorted_unique(log, WAYPOINT)
         rec.gt_t, rec.gt_xy = wt, wxy
     rec.meta = {
         "orientation": orientation,
