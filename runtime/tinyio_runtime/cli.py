@@ -27,6 +27,7 @@ import sys
 import time
 from typing import List, Optional
 
+import numpy as np
 
 from . import metrics
 from .io import RecordingError, read_recording, write_trajectory_csv
@@ -122,9 +123,7 @@ def _plot(path, t_est, pos, rec, title, res=None):
     plt.close(fig)
 
 
-def _rotation(deg: float):
-    import numpy as np  # noqa: PLC0415
-
+def _rotation(deg: float) -> np.ndarray:
     a = math.radians(deg)
     return np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
 
