@@ -77,6 +77,8 @@ def test_text_report_single_log_and_baseline(setup, capsys):
     code, out, err = run(["evaluate", setup["onnx"], "--data", setup["logs"] / "F1" / "a.txt.gz"], capsys)
     assert code == 0, err
     assert "1 recordings" in out and "median" in out and "better than zero velocity on" in out
+    code, out, err = run(["evaluate", setup["onnx"], "--data", setup["logs"]], capsys)
+    assert code == 0 and "malformed lines skipped: 1 in 1 walks (b 1)" in out
     code, out, err = run(["evaluate", "--baseline", "zero-velocity", "--data", setup["logs"], "--json"], capsys)
     assert code == 0, err
     res = json.loads(out)

@@ -172,6 +172,11 @@ def format_recordings_report(result: dict[str, Any]) -> str:
         body = [[r["walk"], f"{r['seconds']:.0f}", *(f"{r['metrics'][k]:.3f}" for k in DENSE_KEYS)] for r in dense]
         body.append(["median", "", *(f"{result['dense_median'][k]:.3f}" for k in DENSE_KEYS)])
         lines.append(("\n" if lines else "") + table(["walk", "s", "ATE", "RTE", "PDE"], body))
+    bad = [r for r in result["walks"] if r["malformed_rows"]]
+    if bad:
+        listed = ", ".join(f"{r['walk']} {r['malformed_rows']}" for r in bad[:5]) + (" ..." if len(bad) > 5 else "")
+        lines.append(f"malformed lines skipped: {sum(r['malformed_rows'] for r in bad)} in {len(bad)} walks "
+                     f"({listed})")
     for r in result["not_scored"]:
         lines.append(f"not scored  {r['walk']}: {r['reason']}")
     for s in result["skipped"]:

@@ -56,7 +56,8 @@ FIELD_COUNTS = {ACCEL: (3, 4), GYRO: (3, 4), ROTATION: (3, 4, 5), GAME_ROTATION:
 KEPT = {ACCEL: 3, GYRO: 3, ROTATION: 4, GAME_ROTATION: 4, WAYPOINT: 2}
 QUAT_NORM_TOL = 1e-3  # a 4th number that makes |q| = 1 within this is the quaternion's w
 SENSOR_GAP_S = 0.5  # no interpolation across a sensor gap longer than this (the reckoner's default max gap)
-SNIFF_LINES = 64  # lines read to recognise the format
+SNIFF_LINES = 64  # lines looked at to recognise the format
+SNIFF_READ = 16384  # ... within this many (decompressed) bytes
 SNIFF_BYTES = 4096  # bytes checked for NUL (a binary file)
 GZIP_MAGIC = b"\x1f\x8b"
 LOG_SUFFIXES = (".txt", ".log", ".gz")  # names that are read as logs unless they hold this runtime's CSV
@@ -80,19 +81,19 @@ def _is_record_line(parts: List[bytes]) -> bool:
 
 def sniff_android_log(path) -> bool:
     """Does ``path`` look like an Android sensor log (a ``<unix ms> TYPE_...`` line or a ``# startTime:``
-    header among its first lines)? Never raises: unreadable files are simply not logs."""
+    header among its first lines)? Reads at most ``SNIFF_READ`` bytes; never raises: unreadable files are
+    simply not logs."""
     try:
         with _open_binary(Path(path)) as f:
-            for _, line in zip(range(SNIFF_LINES), f):
-                parts = line.split()
-                if not parts:
-                    continue
-                if parts[0] == b"#" and len(parts) > 1 and parts[1].startswith(b"startTime:"):
-                    return True
-                if _is_record_line(parts):
-                    return True
+            head = f.read(SNIFF_READ)
     except (OSError, EOFError, ValueError):
         return False
+    for line in head.split(b"\n")[:SNIFF_LINES]:
+        parts = line.split()
+        if parts and parts[0] == b"#" and len(parts) > 1 and parts[1].startswith(b"startTime:"):
+            return True
+        if _is_record_line(parts):
+            return True
     return False
 
 
