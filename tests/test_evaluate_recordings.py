@@ -103,6 +103,18 @@ def test_unreadable_walk_skipped_with_reason_rest_evaluated_exit_1(setup, capsys
     assert code == 1 and "SKIPPED" in out and "good" in out
 
 
+def test_nothing_readable_exit_2(setup, capsys, tmp_path):
+    notes = tmp_path / "notes.txt"
+    notes.write_text("a note, not a walk\n")
+    code, out, err = run(["evaluate", setup["onnx"], "--data", notes], capsys)
+    assert code == 2 and "not an Android sensor log" in err and len(err.strip().splitlines()) == 1
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "a.txt.gz").write_bytes(b"")
+    (tmp_path / "d" / "b.txt.gz").write_bytes(b"\x1f\x8b junk")
+    code, out, err = run(["evaluate", setup["onnx"], "--data", tmp_path / "d"], capsys)
+    assert code == 2 and "and 1 more recordings unreadable" in err and "Traceback" not in err
+
+
 def test_unusable_model_exit_2(setup, capsys, tmp_path):
     code, out, err = run(["evaluate", tmp_path / "missing.onnx", "--data", setup["logs"]], capsys)
     assert code == 2 and err.startswith("tinyio-export: error:") and "Traceback" not in err

@@ -266,7 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("evaluate", help="ATE, RTE, PDE of a checkpoint or exported model on sequences",
                        description="Per-sequence and mean ATE, RTE and PDE (RoNIN's definitions and "
-                                   "trajectory reconstruction) of a .pt checkpoint or an .onnx/.ort file.")
+                                   "trajectory reconstruction) of a .pt checkpoint or an .onnx/.ort file; on "
+                                   "Android sensor logs, the waypoint metrics per walk and their medians "
+                                   "(exit 1 if a walk was unreadable and skipped).")
     p.add_argument("model", nargs="?", help="checkpoint or .onnx/.ort (default: the bundled checkpoint)")
     p.add_argument("--data", help="folder of RoNIN-layout sequences (default: the bundled held-out sequences), or "
                                   "Android sensor logs (a .txt/.txt.gz file or a folder searched recursively: "

@@ -186,7 +186,7 @@ def format_recordings_report(result: dict[str, Any]) -> str:
 
 def run_evaluate_command(args: Any) -> int:
     """`tinyio-export evaluate MODEL --data LOGS`: the recordings form of the command (exit 1 if a walk was
-    skipped)."""
+    skipped, 2 if none could be read)."""
     import json
     import sys
 
@@ -209,6 +209,10 @@ def run_evaluate_command(args: Any) -> int:
     bar = Progress(len(paths), "evaluate")
     result = evaluate_recordings(predict, paths, window, args.step, rate, progress=lambda name: bar.update(1, name))
     bar.close()
+    if not result["walks"]:  # nothing could be read: unusable input, not a failed check
+        first = result["skipped"][0]["reason"]
+        more = f" (and {len(paths) - 1} more recordings unreadable)" if len(paths) > 1 else ""
+        raise UsageError(first + more)
     result = {"model": source, "data": str(args.data), **result}
     if args.json:
         print(json.dumps(result, indent=2, default=str))
