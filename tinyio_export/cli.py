@@ -161,7 +161,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from tinyio_runtime.ronin import SequenceFormatError, load_sequences
 
-    from .evaluate_recordings import find_android_logs, run_evaluate_command
+    from tinyio_runtime.android import find_android_logs
+
+    from .evaluate_recordings import run_evaluate_command
 
     if args.data and (Path(args.data).is_file() or find_android_logs(args.data)):
         return run_evaluate_command(args)  # Android logs (waypoints) or a single recording file

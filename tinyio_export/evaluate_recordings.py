@@ -29,27 +29,6 @@ from .evaluate import Predictor, onnx_predictor, torch_predictor
 WAYPOINT_KEYS = ("path_length_ratio", "path_length_ratio_full", "waypoint_error", "zero_velocity_error",
                  "error_ratio")
 DENSE_KEYS = ("ate", "rte", "pde")
-_GZ_LOG_SUFFIXES = (".txt.gz", ".log.gz")
-
-
-def find_android_logs(data: str | os.PathLike) -> list[Path]:
-    """The Android sensor logs at ``data``: the file itself, or a folder searched recursively.
-
-    In a folder, every ``*.txt.gz``/``*.log.gz`` counts (a broken one is then reported, not silently passed
-    over); a plain ``*.txt``/``*.log`` counts only when its first lines are a log's (so notes are not walks).
-    """
-    root = Path(data)
-    if root.is_file():
-        return [root] if android.sniff_android_log(root) or root.name.lower().endswith(
-            android.LOG_SUFFIXES) else []
-    if not root.is_dir():
-        return []
-    found = []
-    for path in sorted(p for p in root.rglob("*") if p.is_file()):
-        name = path.name.lower()
-        if name.endswith(_GZ_LOG_SUFFIXES) or (name.endswith((".txt", ".log")) and android.sniff_android_log(path)):
-            found.append(path)
-    return found
 
 
 def recording_predictor(path: str | os.PathLike | None, threads: int = 1) -> tuple[Predictor, str, int, float]:
@@ -194,7 +173,7 @@ def run_evaluate_command(args: Any) -> int:
     from .console import Progress
     from .evaluate import zero_velocity
 
-    paths = find_android_logs(args.data) or [Path(args.data)]
+    paths = android.find_android_logs(args.data) or [Path(args.data)]
     if args.baseline:
         if args.model:
             raise UsageError("give a model or --baseline, not both")

@@ -62,3 +62,4 @@ from .io import (  # noqa: E402,F401
     write_recording_csv,
     write_trajectory_csv,
 )
+from .android import find_android_logs, read_android_log  # noqa: E402,F401

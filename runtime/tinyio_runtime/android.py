@@ -61,6 +61,7 @@ SNIFF_READ = 16384  # ... within this many (decompressed) bytes
 SNIFF_BYTES = 4096  # bytes checked for NUL (a binary file)
 GZIP_MAGIC = b"\x1f\x8b"
 LOG_SUFFIXES = (".txt", ".log", ".gz")  # names that are read as logs unless they hold this runtime's CSV
+GZ_LOG_SUFFIXES = (".txt.gz", ".log.gz")  # in a folder, always taken for logs (a broken one is reported)
 
 MAX_XYZ_NORM_SQ = 1.0 + 1e-2  # rotation vectors beyond this are not unit-quaternion parts (float noise allowed)
 
@@ -296,3 +297,25 @@ def read_android_log(path) -> Recording:
         "header": log.header,
     }
     return rec
+
+
+def find_android_logs(data) -> List[Path]:
+    """The Android sensor logs at ``data``: the file itself, or a folder searched recursively.
+
+    In a folder, every ``*.txt.gz``/``*.log.gz`` counts (a broken one is then reported, not silently passed
+    over); a plain ``*.txt``/``*.log`` counts only when its first lines are a log's (so notes are not walks).
+    """
+    root = Path(data)
+    if root.is_file():
+        return [root] if sniff_android_log(root) or root.name.lower().endswith(
+            LOG_SUFFIXES) else []
+    if not root.is_dir():
+        return []
+    found = []
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        if any(part.startswith(".") for part in path.relative_to(root).parts):
+            continue  # hidden files and folders (a tool's temporary staging) are never walks
+        name = path.name.lower()
+        if name.endswith(GZ_LOG_SUFFIXES) or (name.endswith((".txt", ".log")) and sniff_android_log(path)):
+            found.append(path)
+    return found

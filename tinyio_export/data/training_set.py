@@ -6,11 +6,12 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tinyio_runtime.android import find_android_logs
 from tinyio_runtime.io import RecordingError
 from tinyio_runtime.ronin import list_sequences, load_sequence
 
 from ..console import Progress
-from .waypoints import WaypointWalk, find_logs, load_walk, waypoint_window_set
+from .waypoints import WaypointWalk, load_walk, waypoint_window_set
 from .windows import WindowSet, concat_window_sets, window_set
 
 
@@ -45,7 +46,7 @@ def find_sources(paths: list[str | os.PathLike], rate_hz: float = 200.0, progres
         if not root.exists():
             raise DataSourceError(f"{root}: no such file or directory")
         seq_dirs = list_sequences(root) if root.is_dir() else []
-        logs = find_logs(root)
+        logs = find_android_logs(root)
         if not seq_dirs and not logs:
             raise DataSourceError(f"{root}: no RoNIN sequence folders and no Android sensor logs found")
         found.sequences += [load_sequence(d) for d in seq_dirs]

@@ -39,7 +39,6 @@ MIN_SEGMENT_M = 2.0  # shorter waypoint segments say little about direction
 MIN_CONCENTRATION = 0.8  # resultant length of a walk's segment offsets to trust its own offset
 MAX_WALK_DEVIATION_DEG = 30.0  # a walk's own offset is kept only this close to its floor's
 MIN_WAYPOINTS = 2
-LOG_PATTERNS = ("*.txt", "*.txt.gz", "*.log", "*.log.gz")
 
 
 @dataclass
@@ -53,15 +52,6 @@ class WaypointWalk:
     wp_xy: np.ndarray  # (K, 2) m, map frame
     forward_offset: tuple[float, float]  # (circular mean offset rad, weight: segment metres * concentration)
     concentration: float
-
-
-def find_logs(root: str | os.PathLike) -> list[Path]:
-    """Android sensor logs below ``root`` (or ``root`` itself), sorted by path."""
-    root = Path(root)
-    if root.is_file():
-        return [root]
-    found = {p for pattern in LOG_PATTERNS for p in root.rglob(pattern) if p.is_file()}
-    return sorted(p for p in found if not any(part.startswith(".") for part in p.relative_to(root).parts))
 
 
 def _forward_offsets(rec: Recording) -> tuple[float, float, float]:
