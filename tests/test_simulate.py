@@ -66,12 +66,18 @@ def _qmul(p, q):
     ])
 
 
-def test_gyro_is_body_rate_of_orientation(clean):
-    # finite-difference check: conj(q_k) q_{k+1} ~ exp(w_mid * h)
-    q = clean["tango_ori"]
+@pytest.mark.parametrize("placement", S.PLACEMENTS)
+def test_gyro_is_body_rate_of_orientation(placement):
+    # finite-difference check: conj(q_k) q_{k+1} ~ exp(w_mid * h). Checked at 1 kHz: the midpoint rule's own
+    # error (~ h^2 Omega^2 / 8 of the content at Omega) would exceed the tolerance at 200 Hz on the simulated
+    # heel-strike vibration (harmonics up to ~25 Hz), which the gyro carries exactly.
+    rate = 1000.0
+    sim = S.simulate_sequence(11, 0.5, rate, noise=False, placement=placement)
+    q = sim["tango_ori"]
     rel = F.quat_mul(F.quat_conj(q[:-1]), q[1:])
-    w_fd = F.quat_to_rotvec(rel) / H
-    w_mid = 0.5 * (clean["gyro_uncalib"][1:] + clean["gyro_uncalib"][:-1])
+    w_fd = F.quat_to_rotvec(rel) * rate
+    w_mid = 0.5 * (sim["gyro_uncalib"][1:] + sim["gyro_uncalib"][:-1])
+    assert np.abs(sim["gyro_uncalib"]).max() > 0.5  # the phone really turns and shakes
     assert np.abs(w_fd - w_mid).max() < 2e-3
 
 

@@ -3,15 +3,21 @@
 Model
 -----
 * **Walker**: horizontal speed ``s(t)`` (standing, starts, stops, speed
-  changes between 0.45 and 1.7 m/s with a +-3 % slow modulation, so walking
-  speeds lie in [0.4, 1.8] m/s) and heading ``psi(t)`` (sharp turns, long
-  curves and a slow meander). Speed and heading changes are quintic
-  smoothstep ramps, so position, velocity and acceleration are C2.
-* **Gait**: step frequency ``f = cadence * (1.4 + 0.8 (s - 0.4) / 1.4)`` Hz
-  (1.4-2.2 Hz over the walking range); the torso bounces vertically (step
-  frequency, plus a 2nd harmonic), surges forward (step frequency) and sways
-  laterally (stride = half step frequency), with amplitudes growing with
-  speed and vanishing at standstill.
+  changes between 0.45 and 1.7 m/s, 70 % of them near a preferred 1.2 m/s
+  (:data:`WALK_SPEED`), with a +-3 % slow modulation, so walking speeds lie
+  in [0.4, 1.8] m/s) and heading ``psi(t)`` (sharp turns, long curves and a
+  slow meander). Speed and heading changes are quintic smoothstep ramps, so
+  position, velocity and acceleration are C2.
+* **Gait**: step frequency ``f = cadence * (1.45 + 0.45 (s - 0.4))`` Hz
+  (:data:`STEP_FREQ`; 1.4-2.3 Hz over the walking range); the torso bounces
+  vertically (step frequency, plus a 2nd harmonic; a displacement, so its
+  acceleration grows with ``f^2``), surges forward (step frequency) and sways
+  laterally (stride = half step frequency) with accelerations that grow only
+  mildly with speed (:data:`GAIT_ACCEL`), and rotates about the vertical at
+  stride frequency (:data:`TORSO_YAW`); heel strikes shake the phone at the
+  step's harmonics 2-13 (:data:`IMPACT`, ~3-30 Hz). All gait motion vanishes
+  at standstill. The constants are set from measurements on real phone walks
+  (``benchmarks/sim_vs_real.py``, docs/simulator-realism.md).
 * **Phone placement** (per sequence): ``hand`` (held in front, screen up,
   tilted), ``pocket`` (trouser pocket: rides the thigh swing at stride
   frequency) or ``bag`` (shoulder bag: pendulum swing). Each has a base
@@ -60,8 +66,27 @@ __all__ = [
 
 GRAVITY = 9.81
 # Bumped whenever the simulated signals change (it names the bundled data's cache folder).
-SIMULATOR_VERSION = 3
+SIMULATOR_VERSION = 4
 SURGE_PHASE = 0.0  # rad, surge relative to the bounce's fundamental
+
+#: Walking speeds (m/s): most walks near a preferred speed, the rest spread over the whole range.
+WALK_SPEED = {"min": 0.45, "max": 1.7, "preferred": 1.2, "preferred_sd": 0.25, "preferred_share": 0.7}
+#: Step frequency (Hz) = cadence * (at_0.4 + per_ms * (speed - 0.4)), cadence drawn per walker.
+STEP_FREQ = {"at_0.4": 1.45, "per_ms": 0.45, "cadence": (0.95, 1.12)}
+#: Gait amplitudes given as accelerations (m/s^2, sinusoid amplitude at full walking, drawn per walker), turned
+#: into displacements by the instantaneous step frequency (``a / omega^2``): a hand-held phone's horizontal
+#: acceleration barely grows with speed (measured on real walks, docs/simulator-realism.md), while the vertical
+#: bounce stays a displacement (its acceleration grows with the step frequency squared, as measured too).
+GAIT_ACCEL = {"surge": (0.5, 1.0), "sway": (0.4, 0.8), "hand_fore_aft": (0.15, 0.45)}
+#: Torso axial rotation (yaw) at stride frequency (half the step frequency), amplitude in rad per walker.
+TORSO_YAW = (0.02, 0.06)
+#: Heel-strike vibration reaching the phone: harmonics 2..IMPACT_HARMONICS of the step frequency, the n-th with
+#: amplitude ``a * IMPACT_DECAY**(n-2)`` (acceleration m/s^2 per axis: vertical, forward, lateral; angular
+#: rate rad/s about each axis of the phone's mount), and a slow step-to-step phase wander (rad RMS) that
+#: smears the spectral lines.
+IMPACT_HARMONICS = 13
+IMPACT_DECAY = 0.75
+IMPACT = {"vertical": (0.7, 1.7), "horizontal": (0.28, 0.63), "rate": (0.11, 0.22), "phase_wander": 0.15}
 
 PLACEMENTS = ("hand", "pocket", "bag")
 SEQUENCE_KEYS = ("ts", "gyro_uncalib", "acce", "game_rv", "tango_pos", "tango_ori")
@@ -217,17 +242,25 @@ def _random_quat(rng):
 # --------------------------------------------------------------------------- schedules
 
 
+def _walk_speed(rng) -> float:
+    """A walking speed: near the preferred speed (normal, clipped) or anywhere in the range (uniform)."""
+    w = WALK_SPEED
+    if rng.random() < w["preferred_share"]:
+        return float(np.clip(rng.normal(w["preferred"], w["preferred_sd"]), w["min"], w["max"]))
+    return float(rng.uniform(w["min"], w["max"]))
+
+
 def _speed_schedule(rng, duration):
     starts, durs, deltas = [], [], []
     level = 0.0
     t = rng.uniform(1.0, 3.0)  # initial standstill
     while t < duration:
         if level == 0.0:
-            target, dur = rng.uniform(0.45, 1.7), rng.uniform(1.0, 2.5)
+            target, dur = _walk_speed(rng), rng.uniform(1.0, 2.5)
         elif rng.random() < 0.22:
             target, dur = 0.0, rng.uniform(1.0, 2.0)
         else:
-            target = rng.uniform(0.45, 1.7)
+            target = _walk_speed(rng)
             dur = 1.0 + 2.0 * abs(target - level)
         starts.append(t)
         durs.append(dur)
@@ -266,22 +299,28 @@ def _locked_phase(rng) -> float:
     return float(rng.normal(0.0, 0.25))
 
 
-def _placement_model(placement, rng, tau, s, k, phi):
-    """Lever arm (heading frame, relative to the torso), dynamic rotations (heading frame) and base quaternion."""
+def _placement_model(placement, rng, tau, s, k, phi, inv_w2):
+    """Lever arm (heading frame, relative to the torso), dynamic rotations (heading frame) and base quaternion.
+
+    ``inv_w2`` is the jet of ``1 / (2 pi f)^2`` (f the step frequency): an acceleration amplitude times it is the
+    displacement amplitude of a motion at step frequency.
+    """
     n = tau.shape[0]
     side = rng.choice([-1.0, 1.0])  # +1: right side (negative body y)
     gait = k * (0.6 + 0.4 * s)
     if placement == "hand":
+        fore_aft = k * (0.75 + 0.25 * s) * rng.uniform(*GAIT_ACCEL["hand_fore_aft"]) * inv_w2
+        tilt = rng.uniform(0.04, 0.08, 2)  # rad, the hand's pitch / roll at step / stride frequency
         off = [
-            rng.uniform(0.25, 0.4) + _sines(tau, rng, 0.03, (15, 60)) + k * 0.01 * (phi + _locked_phase(rng)).sin(),
+            rng.uniform(0.25, 0.4) + _sines(tau, rng, 0.03, (15, 60)) + fore_aft * (phi + _locked_phase(rng)).sin(),
             -side * rng.uniform(0.05, 0.2) + _sines(tau, rng, 0.03, (15, 60))
             + k * 0.006 * (0.5 * phi + _locked_phase(rng)).sin(),
             rng.uniform(-0.15, 0.05) + _sines(tau, rng, 0.03, (15, 60)) + k * 0.012 * (phi + _locked_phase(rng)).cos(),
         ]
         dyn = [
             (_Z, _sines(tau, rng, 0.15, (20, 90))),
-            (_Y, _sines(tau, rng, 0.10, (20, 90)) + gait * 0.03 * (phi + _locked_phase(rng)).sin()),
-            (_X, _sines(tau, rng, 0.08, (20, 90)) + gait * 0.03 * (0.5 * phi + _locked_phase(rng)).sin()),
+            (_Y, _sines(tau, rng, 0.10, (20, 90)) + gait * tilt[0] * (phi + _locked_phase(rng)).sin()),
+            (_X, _sines(tau, rng, 0.08, (20, 90)) + gait * tilt[1] * (0.5 * phi + _locked_phase(rng)).sin()),
         ]
         # portrait, screen up, top forward; tilted towards the user; sometimes landscape
         base = frames.quat_mul(_qaxis(_Z, -np.pi / 2), _qaxis(_X, rng.uniform(0.4, 1.1)))
@@ -322,6 +361,30 @@ def _placement_model(placement, rng, tau, s, k, phi):
         raise ValueError(f"unknown placement {placement!r}; expected one of {PLACEMENTS}")
     off = [_Jet.lift(o) if isinstance(o, _Jet) else _Jet(np.full(n, float(o)), 0.0, 0.0) for o in off]
     return off, dyn, base, side
+
+
+def _impacts(rng, k, s, phi_wander, f0, amp_ranges, rate: bool):
+    """Heel-strike vibration: per axis, harmonics 2..IMPACT_HARMONICS of the (wandering) gait phase.
+
+    Returns one jet per entry of ``amp_ranges`` (the range ``a`` is drawn from, per walker): displacements
+    (``rate=False``; acceleration amplitude ``a decay^(n-2)``) or angles (``rate=True``; angular-rate amplitude
+    ``a decay^(n-2)``), scaled by ``k (0.7 + 0.3 s)`` so they vanish at standstill. ``f0`` is the walker's
+    nominal step frequency (the amplitudes hold at ``f0`` and scale as ``(f/f0)^2``, rates as ``f/f0``).
+    """
+    out = []
+    harmonics = np.arange(2, IMPACT_HARMONICS + 1)
+    scale = k * (0.7 + 0.3 * s)
+    for amp_range in amp_ranges:
+        a = rng.uniform(*amp_range)
+        phases = rng.uniform(0.0, 2.0 * np.pi, harmonics.shape[0])
+        total = None
+        for n, ph in zip(harmonics, phases):
+            w = 2.0 * np.pi * f0 * n
+            c = a * IMPACT_DECAY ** (n - 2) / (w if rate else w * w)
+            term = c * (float(n) * phi_wander + ph).cos()
+            total = term if total is None else total + term
+        out.append(scale * total)
+    return out
 
 
 # --------------------------------------------------------------------------- public API
@@ -382,19 +445,24 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
     by = _integrate(s * spsi, h, p0[1])
 
     # gait
-    cadence = rng.uniform(0.93, 1.07)
-    step_freq = cadence * (1.4 + (s - 0.4) * (0.8 / 1.4))
+    cadence = rng.uniform(*STEP_FREQ["cadence"])
+    step_freq = cadence * (STEP_FREQ["at_0.4"] + (s - 0.4) * STEP_FREQ["per_ms"])
     phi = _integrate(2.0 * np.pi * step_freq, h, rng.uniform(0.0, 2.0 * np.pi))
     c2 = 0.25**2
     k = s.apply(lambda x: x * x / (x * x + c2),
                 lambda x: 2.0 * c2 * x / (x * x + c2) ** 2,
                 lambda x: 2.0 * c2 * (c2 - 3.0 * x * x) / (x * x + c2) ** 3)
-    bounce_a, surge_a, sway_a = rng.uniform(0.015, 0.025), rng.uniform(0.004, 0.008), rng.uniform(0.015, 0.03)
+    c_w = 1.0 / (2.0 * np.pi) ** 2
+    inv_w2 = step_freq.apply(lambda f: c_w / (f * f), lambda f: -2.0 * c_w / f**3, lambda f: 6.0 * c_w / f**4)
+    bounce_a = rng.uniform(0.015, 0.025)
+    surge_a, sway_a = rng.uniform(*GAIT_ACCEL["surge"]), rng.uniform(*GAIT_ACCEL["sway"])
     bounce = k * (0.6 + 0.4 * s) * bounce_a * (phi.cos() + 0.1 * (2.0 * phi + rng.uniform(0, 6.3)).cos())
     # The forward surge is phase-locked to the vertical bounce (as heel strike locks them in real gait),
     # with a small per-walker jitter: this is what makes the walking direction observable in a window.
-    surge = k * (0.5 + 0.5 * s) * surge_a * (phi + SURGE_PHASE + rng.normal(0.0, 0.25)).sin()
-    sway = k * sway_a * (0.5 * phi + rng.uniform(0, 6.3)).sin()
+    horiz = k * (0.75 + 0.25 * s) * inv_w2
+    surge = horiz * surge_a * (phi + SURGE_PHASE + rng.normal(0.0, 0.25)).sin()
+    sway = horiz * (4.0 * sway_a) * (0.5 * phi + rng.uniform(0, 6.3)).sin()  # stride: omega / 2
+    torso_yaw = k * rng.uniform(*TORSO_YAW) * (0.5 * phi + _locked_phase(rng)).sin()
     torso = [
         bx + cpsi * surge - spsi * sway,
         by + spsi * surge + cpsi * sway,
@@ -402,12 +470,17 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
     ]
 
     # phone
-    off, dyn, base, side = _placement_model(placement, rng, tau, s, k, phi)
+    off, dyn, base, side = _placement_model(placement, rng, tau, s, k, phi, inv_w2)
+    f0 = cadence * (STEP_FREQ["at_0.4"] + 0.8 * STEP_FREQ["per_ms"])  # the step frequency at 1.2 m/s
+    phi_w = phi + _sines(tau, rng, IMPACT["phase_wander"], (2.0, 8.0))
+    i_v, i_f, i_l = _impacts(rng, k, s, phi_w, f0, [IMPACT["vertical"]] + [IMPACT["horizontal"]] * 2, rate=False)
     phone = [
-        torso[0] + cpsi * off[0] - spsi * off[1],
-        torso[1] + spsi * off[0] + cpsi * off[1],
-        torso[2] + off[2],
+        torso[0] + cpsi * (off[0] + i_f) - spsi * (off[1] + i_l),
+        torso[1] + spsi * (off[0] + i_f) + cpsi * (off[1] + i_l),
+        torso[2] + off[2] + i_v,
     ]
+    shake = _impacts(rng, k, s, phi_w, f0, [IMPACT["rate"]] * 3, rate=True)
+    dyn = [(_Z, torso_yaw)] + list(dyn) + [(_X, shake[0]), (_Y, shake[1]), (_Z, shake[2])]
     factors = [_axis_factor(_Z, psi)] + [_axis_factor(ax, ang) for ax, ang in dyn] + [(np.asarray(base), None)]
     q_true, omega = _chain(factors, n)
     q_true = q_true / np.linalg.norm(q_true, axis=1, keepdims=True)
