@@ -3,6 +3,7 @@
 
     python benchmarks/sim_vs_real.py REAL_DIR [--walks 100] [--seed 0] [--sim-sequences 12]
                                      [--sim-minutes 3] [--out-plot sim_vs_real.png] [--json F.json]
+                                     [--simulator simulate.py]
 
 ``REAL_DIR`` holds Android sensor logs with waypoints (the Indoor Location Competition 2.0 text format,
 ``**/*.txt.gz``; read with :func:`tinyio_runtime.io.read_recording`). ``--walks`` of them (a seeded sample,
@@ -214,9 +215,26 @@ def to_50hz(x: np.ndarray, factor: int) -> np.ndarray:
     return x[: m * factor].reshape(m, factor, *x.shape[1:]).mean(axis=1)
 
 
-def load_sim(sequences: int, minutes: float, seed: int, placements: Optional[Sequence[str]] = None):
-    """Simulated sequences (seeds as :func:`simulate_dataset`), one :class:`Side` per placement and 'all'."""
-    from tinyio_export.data import simulate as S
+def simulator_module(path: Optional[Path] = None):
+    """``tinyio_export.data.simulate``, or the simulator in the file ``path`` (e.g. an earlier version)."""
+    if path is None:
+        from tinyio_export.data import simulate
+
+        return simulate
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("simulate_under_test", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def load_sim(sequences: int, minutes: float, seed: int, placements: Optional[Sequence[str]] = None, S=None):
+    """Simulated sequences (seeds as :func:`simulate_dataset`), one :class:`Side` per placement and 'all'.
+
+    ``S`` is the simulator module (default :func:`simulator_module`).
+    """
+    S = S if S is not None else simulator_module()
 
     sides = {p: Side(f"sim {p}") for p in S.PLACEMENTS}
     sides["all"] = Side("sim all")
@@ -254,11 +272,11 @@ def _runs(mask: np.ndarray):
 # --------------------------------------------------------------------------- summary, table, plot
 
 
-def _q(x: np.ndarray) -> str:
+def _q(x: np.ndarray, digits: int = 2) -> str:
     if x.size == 0:
         return "n/a"
     a, b, c = np.percentile(x, [25, 50, 75])
-    return f"{b:.2f} ({a:.2f}-{c:.2f})"
+    return f"{b:.{digits}f} ({a:.{digits}f}-{c:.{digits}f})"
 
 
 def _slope(x, y):
@@ -287,8 +305,8 @@ def summarize(side: Side) -> Dict[str, object]:
         sel = (sp >= lo) & (sp < hi)
         out[f"h_acc@{lo:g}-{hi:g}"] = _q(side.column("h_acc")[sel]) + f" n={int(sel.sum())}"
     if side.still:
-        out["still_gyro_std"] = _q(np.array([s["gyro_std"] for s in side.still]))
-        out["still_acc_std"] = _q(np.array([s["acc_std"] for s in side.still]))
+        out["still_gyro_std"] = _q(np.array([s["gyro_std"] for s in side.still]), 3)
+        out["still_acc_std"] = _q(np.array([s["acc_std"] for s in side.still]), 3)
     return out
 
 
@@ -310,9 +328,9 @@ LABELS = [
     ("v_acc_hi", "vertical accel above 4 Hz (RMS) m/s^2"),
     ("yaw_rate", "yaw rate RMS rad/s"),
     ("gyro_rms", "gyro RMS rad/s (all axes)"),
-    ("gyro_hi", "  of it above 4 Hz (RMS) rad/s"),
-    ("still_gyro_std", "quietest 1 s: gyro std rad/s"),
-    ("still_acc_std", "quietest 1 s: accel std m/s^2"),
+    ("gyro_hi", "gyro above 4 Hz (RMS) rad/s"),
+    ("still_gyro_std", "quietest 1 s per sequence: gyro std rad/s"),
+    ("still_acc_std", "quietest 1 s per sequence: accel std m/s^2"),
 ]
 
 
@@ -390,14 +408,16 @@ def main(argv=None) -> int:
     ap.add_argument("--sim-minutes", type=float, default=3.0, help="minutes per simulated sequence (default 3)")
     ap.add_argument("--out-plot", type=Path, default=Path("sim_vs_real.png"), help="PNG to write")
     ap.add_argument("--json", type=Path, default=None, help="also write the summaries as JSON")
+    ap.add_argument("--simulator", type=Path, default=None,
+                    help="a simulate.py to measure instead of the installed one (e.g. an earlier version)")
     args = ap.parse_args(argv)
 
-    from tinyio_export.data.simulate import SIMULATOR_VERSION
-
+    S = simulator_module(args.simulator)
+    SIMULATOR_VERSION = S.SIMULATOR_VERSION
     t0 = time.perf_counter()
     real = load_real(args.real_dir, args.walks, args.seed)
     t1 = time.perf_counter()
-    sims = load_sim(args.sim_sequences, args.sim_minutes, args.seed)
+    sims = load_sim(args.sim_sequences, args.sim_minutes, args.seed, S=S)
     t2 = time.perf_counter()
     sides = {"real": real, "sim hand": sims["hand"], "sim all": sims["all"]}
     print(f"real: {real.sequences} walks from {args.real_dir.name} ({t1 - t0:.1f} s); simulator v{SIMULATOR_VERSION}: "
