@@ -103,6 +103,19 @@ def test_speeds_gait_and_motion_in_range():
     assert np.abs(az[s == 0]).max() < 0.05  # only slow placement drift remains when standing
 
 
+def test_walking_shakes_the_phone_above_the_gait_band():
+    # heel strikes reach the hand-held phone: real walks carry ~1.0 m/s^2 vertical and ~0.5 m/s^2 horizontal
+    # acceleration above 4 Hz (docs/simulator-realism.md). Above 5 Hz (clear of the bounce's 2nd harmonic) this
+    # walk has 1.19 and 0.64 m/s^2; simulator v3 had 0.03 and 0.01.
+    tr = S.simulate_sequence(3, 5.0, noise=False, placement="hand")["truth"]
+    acc = tr["phone_acc"]
+    spec = np.fft.rfft(acc - acc.mean(0), axis=0)
+    spec[np.fft.rfftfreq(acc.shape[0], H) <= 5.0] = 0.0
+    high = np.fft.irfft(spec, acc.shape[0], axis=0)[tr["speed"] >= 0.8]
+    assert np.sqrt(np.mean(high[:, 2] ** 2)) > 0.5
+    assert np.sqrt(np.mean(np.sum(high[:, :2] ** 2, axis=1))) > 0.25
+
+
 def test_determinism_and_noise_flag():
     a = S.simulate_sequence(5, 0.5)
     b = S.simulate_sequence(5, 0.5)
