@@ -66,12 +66,18 @@ def _qmul(p, q):
     ])
 
 
-def test_gyro_is_body_rate_of_orientation(clean):
-    # finite-difference check: conj(q_k) q_{k+1} ~ exp(w_mid * h)
-    q = clean["tango_ori"]
+@pytest.mark.parametrize("placement", S.PLACEMENTS)
+def test_gyro_is_body_rate_of_orientation(placement):
+    # finite-difference check: conj(q_k) q_{k+1} ~ exp(w_mid * h). Checked at 1 kHz: the midpoint rule's own
+    # error (~ h^2 Omega^2 / 8 of the content at Omega) would exceed the tolerance at 200 Hz on the simulated
+    # heel-strike vibration (harmonics up to ~25 Hz), which the gyro carries exactly.
+    rate = 1000.0
+    sim = S.simulate_sequence(11, 0.5, rate, noise=False, placement=placement)
+    q = sim["tango_ori"]
     rel = F.quat_mul(F.quat_conj(q[:-1]), q[1:])
-    w_fd = F.quat_to_rotvec(rel) / H
-    w_mid = 0.5 * (clean["gyro_uncalib"][1:] + clean["gyro_uncalib"][:-1])
+    w_fd = F.quat_to_rotvec(rel) * rate
+    w_mid = 0.5 * (sim["gyro_uncalib"][1:] + sim["gyro_uncalib"][:-1])
+    assert np.abs(sim["gyro_uncalib"]).max() > 0.5  # the phone really turns and shakes
     assert np.abs(w_fd - w_mid).max() < 2e-3
 
 
@@ -95,6 +101,19 @@ def test_speeds_gait_and_motion_in_range():
     az = tr["phone_acc"][:, 2]
     assert az[walking].std() > 0.5
     assert np.abs(az[s == 0]).max() < 0.05  # only slow placement drift remains when standing
+
+
+def test_walking_shakes_the_phone_above_the_gait_band():
+    # heel strikes reach the hand-held phone: real walks carry ~1.0 m/s^2 vertical and ~0.5 m/s^2 horizontal
+    # acceleration above 4 Hz (docs/simulator-realism.md). Above 5 Hz (clear of the bounce's 2nd harmonic) this
+    # walk has 1.19 and 0.64 m/s^2; simulator v3 had 0.03 and 0.01.
+    tr = S.simulate_sequence(3, 5.0, noise=False, placement="hand")["truth"]
+    acc = tr["phone_acc"]
+    spec = np.fft.rfft(acc - acc.mean(0), axis=0)
+    spec[np.fft.rfftfreq(acc.shape[0], H) <= 5.0] = 0.0
+    high = np.fft.irfft(spec, acc.shape[0], axis=0)[tr["speed"] >= 0.8]
+    assert np.sqrt(np.mean(high[:, 2] ** 2)) > 0.5
+    assert np.sqrt(np.mean(np.sum(high[:, :2] ** 2, axis=1))) > 0.25
 
 
 def test_determinism_and_noise_flag():
