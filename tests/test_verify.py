@@ -111,7 +111,7 @@ def test_clean_export_passes_every_check(exported, heldout):
     assert names <= set(checked)
     for name in names:
         art = checked[name]
-        assert [c.name for c in art.checks] == ["file", "tensors", "trajectories"]
+        assert [c.name for c in art.checks] == ["file", "contents", "tensors", "trajectories"]
         assert all(c.status == "passed" for c in art.checks), (name, [c.message for c in art.checks])
         t = art.check("tensors").details
         assert t["windows"] >= 12 and t["edge_windows"] == 8
@@ -237,13 +237,13 @@ def test_int8_ate_bound_and_failed_exports_are_enforced(exported, tmp_path, held
         pytest.skip("no int8 artifact in this export")
     art, manifest = _copy(exported, tmp_path, only=("int8",))
     int8 = _entry(manifest, "int8")
-    int8["tolerance"]["ate_change_pct"] = -100.0  # no ATE can be 100 % below the reference's
+    int8["tolerance"]["ate_change_pct"] = 0.0  # the manifest may tighten the project's 5 %: any change fails
     manifest["failed"] = [{"name": "fp16", "error": "convert_float_to_float16 raised"}]
     _write_manifest(art, manifest)
     report = verify(ckpt, art, data=heldout, budget=False, **FAST)
     checks = {a.name: a for a in report.artifacts}
     traj = checks["int8"].check("trajectories")
-    assert traj.status == "failed" and "> +-100 %" in traj.message
+    assert traj.status == "failed" and "beyond ±0 %" in traj.message
     assert checks["fp16"].check("export").status == "failed" and "export failed" in checks["fp16"].check("export").message
 
 

@@ -28,3 +28,42 @@ def assert_parity(ckpt: Any, artifacts: str | os.PathLike, *, data: Any = None, 
             + "\n".join(f"  - {line}" for line in failures)
         )
     return report
+
+
+def swap_in_scaled_model(ckpt: Any, artifact_dir: str | os.PathLike, *, slot: str = "int8",
+                         scale: float = 1.08) -> dict:
+    """Put a *different* model into an export folder the way a careless or hostile edit would; returns its entry.
+
+    The deploy model of `ckpt` with its last head Linear's weight multiplied by `scale` is exported as an
+    fp32 ONNX file and copied over the `slot` artifact, and the manifest's sha256 and size_bytes are updated
+    to match, so only the checks that look at the file's numbers and contents can tell. A gate that passes
+    this is not a gate (the issue's "1.08 swap").
+    """
+    import json
+    import tempfile
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+
+    from .checkpoint import Checkpoint, file_sha256, load_checkpoint
+    from .export.manifest import MANIFEST_NAME
+    from .export.onnx import build_metadata, export_onnx
+    from .reparam import reparameterize
+
+    loaded = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
+    deploy = loaded.model if loaded.form == "deploy" else reparameterize(loaded.model)
+    last = [m for m in deploy.modules() if isinstance(m, torch.nn.Linear)][-1]
+    with torch.no_grad():
+        last.weight.mul_(scale)
+    directory = Path(artifact_dir)
+    manifest = json.loads((directory / MANIFEST_NAME).read_text(encoding="utf-8"))
+    entry = next(a for a in manifest["artifacts"] if a["name"] == slot)
+    target = directory / entry["path"]
+    probe = np.random.default_rng(0).normal(size=(8, deploy.config.in_channels, deploy.config.window))
+    with tempfile.TemporaryDirectory() as work:
+        export_onnx(deploy, target, build_metadata(deploy.config, loaded.sha256, "fp32"),
+                    probe.astype(np.float32), Path(work))
+    entry.update(sha256=file_sha256(target), size_bytes=target.stat().st_size)
+    (directory / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2), encoding="utf-8")
+    return entry

@@ -41,10 +41,7 @@ GRAVITY = 9.80665
 ACCEL_FULL_SCALE = 16 * GRAVITY  # +-16 g, m/s^2 (156.9)
 GYRO_FULL_SCALE = float(np.deg2rad(2000.0))  # +-2000 deg/s, rad/s (34.9)
 
-# Tensor tolerances (max |dv|, m/s) by precision; int8's comes from the manifest (the export measured it).
-TENSOR_TOLERANCE = {"fp32": 1e-4, "fp16": 1e-2}
-# Mean-ATE change bounds (percent) by precision; int8's default when the manifest has none.
-ATE_CHANGE_PCT = {"fp32": 0.1, "fp16": 1.0, "int8": 5.0}
+# The bounds by precision are the project's (verify_rules); a manifest can only tighten them.
 REL_FLOOR = 1e-3  # m/s: relative errors are |dv| / max(|v_ref|, REL_FLOOR), per component (as the manifest's)
 PRECISIONS = ("fp32", "fp16", "int8")
 
@@ -142,6 +139,11 @@ class VerifyReport:
     def passed(self) -> bool:
         return self.source.passed and all(a.passed for a in self.artifacts) and (self.budget is None or self.budget.passed)
 
+    def warnings(self) -> list[str]:
+        """One line per warning (a manifest tolerance ignored, unexpected files): 'where: what'."""
+        return [f"{art.name} {c.name}: {w}" for art in self.artifacts for c in art.checks
+                for w in c.details.get("warnings", []) or []]
+
     def failures(self) -> list[str]:
         """One line per failed check: 'where: what'."""
         lines = [f"checkpoint: {self.source.message}"] if not self.source.passed else []
@@ -160,7 +162,7 @@ class VerifyReport:
             "source": self.source.to_dict(), "reference": _plain(self.reference), "inputs": _plain(self.inputs),
             "artifacts": [a.to_dict() for a in self.artifacts],
             "budget": self.budget.to_dict() if self.budget is not None else None,
-            "failures": self.failures(), "seconds": round(self.seconds, 3),
+            "failures": self.failures(), "warnings": self.warnings(), "seconds": round(self.seconds, 3),
         }
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -170,10 +172,11 @@ class VerifyReport:
         """JUnit XML (one testcase per artifact per check, plus checkpoint and budget); written to `path` if given."""
         from .verify_report import junit_xml
 
+        from .writes import atomic_write_text
+
         text = junit_xml(self)
         if path is not None:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            Path(path).write_text(text, encoding="utf-8")
+            atomic_write_text(path, text)
         return text
 
     def to_markdown(self) -> str:
@@ -222,12 +225,30 @@ def read_manifest(artifact_dir: str | os.PathLike) -> dict[str, Any]:
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise VerifyInputError(f"{path}: not valid JSON ({exc})") from None
     problems = _manifest_problems(manifest, directory)
+    if not problems:
+        problems = _files_problems(manifest, directory)
     if problems:
         raise VerifyInputError(f"{path}: invalid manifest: {'; '.join(problems)}")
     return manifest
 
 
+def _files_problems(m: Mapping[str, Any], directory: Path) -> list[str]:
+    """The manifest's `files` (every other file the export wrote, hashed): a list of {path, sha256} inside."""
+    files = m.get("files", [])
+    if not isinstance(files, list):
+        return ["files is not a list"]
+    root, problems = directory.resolve(), []
+    for i, item in enumerate(files):
+        if not isinstance(item, dict) or not all(isinstance(item.get(k), str) and item.get(k) for k in ("path", "sha256")):
+            problems.append(f"files[{i}] is not an object with path and sha256")
+        elif root not in (root / item["path"]).resolve().parents:
+            problems.append(f"files[{i}]: path {item['path']!r} leaves the artifact directory")
+    return problems
+
+
 def _manifest_problems(m: Any, directory: Path) -> list[str]:
+    from .verify_rules import tolerance_problems
+
     if not isinstance(m, dict):
         return ["not a JSON object"]
     problems = []
@@ -253,10 +274,7 @@ def _manifest_problems(m: Any, directory: Path) -> list[str]:
             problems.append(f"{label}: unknown precision {a['precision']!r}")
         if isinstance(a.get("path"), str) and root not in (root / a["path"]).resolve().parents:
             problems.append(f"{label}: path {a['path']!r} leaves the artifact directory")
-        if a.get("precision") == "int8":
-            tol = a.get("tolerance")
-            if not isinstance(tol, dict) or not isinstance(tol.get("max_abs"), (int, float)):
-                problems.append(f"{label}: int8 artifact without tolerance.max_abs")
+        problems += [f"{label}: {p}" for p in tolerance_problems(a.get("tolerance"))]
     for key in ("skipped", "failed"):
         if not isinstance(m.get(key, []), list):
             problems.append(f"{key} is not a list")
@@ -448,24 +466,21 @@ def _file_check(entry: Mapping[str, Any], directory: Path) -> Check:
     return Check("file", "passed", f"sha256 matches the manifest ({sha[:12]}…)", details)
 
 
-def _tensor_tolerance(entry: Mapping[str, Any]) -> float:
-    precision = entry["precision"]
-    if precision == "int8":
-        return float(entry["tolerance"]["max_abs"])
-    return TENSOR_TOLERANCE[precision]
+def _bounds(entry: Mapping[str, Any], speed: float | None = None) -> tuple[dict[str, float], list[str]]:
+    """The project's bounds for the entry's precision, tightened (never loosened) by its manifest tolerance."""
+    from .verify_rules import effective_bounds
 
-
-def _ate_bound(entry: Mapping[str, Any]) -> float:
-    if entry["precision"] == "int8":
-        tol = entry.get("tolerance") or {}
-        return float(tol.get("ate_change_pct", ATE_CHANGE_PCT["int8"]))
-    return ATE_CHANGE_PCT[entry["precision"]]
+    return effective_bounds(entry["precision"], entry.get("tolerance"), speed)
 
 
 def _tensor_check(entry: Mapping[str, Any], runner: Callable, x_real: np.ndarray, x_edge: np.ndarray,
                   edge_names: list[str], ref: Mapping[str, np.ndarray]) -> Check:
-    tol = _tensor_tolerance(entry)
+    from .verify_rules import int8_error_figures, typical_speed
+
     precision = entry["precision"]
+    speed = typical_speed(ref["real32"])
+    bounds, notes = _bounds(entry, speed)
+    tol = bounds["max_abs"]
     y_real = np.asarray(runner(x_real), np.float64)
     y_edge = np.asarray(runner(x_edge), np.float64) if len(x_edge) else np.zeros((0, 2))
     problems = []
@@ -486,6 +501,12 @@ def _tensor_check(entry: Mapping[str, Any], runner: Callable, x_real: np.ndarray
         e = _errors(y_edge[i:i + 1], ref["edge32"][i:i + 1])
         per_edge.append({"case": name, "reference": ref["edge32"][i].round(6).tolist(), "output": y_edge[i].round(6).tolist(),
                          "max_abs": e["max_abs"], "max_scaled": e["max_scaled"]})
+    figures = int8_error_figures(y_real, ref["real32"]) if precision == "int8" else {}
+    if np.isfinite(y_real).all():
+        for key, label in (("p50_abs", "median"), ("p90_abs", "90th percentile")):
+            if key in figures and figures[key] > bounds[key]:
+                problems.append(f"{label} per-window |dv| {figures[key]:.3g} m/s > {bounds[key]:.3g} ({precision}; "
+                                f"typical speed {speed:.3g} m/s)")
     if np.isfinite(y_real).all() and real32["max_abs"] > tol:
         worst = int(np.argmax(np.abs(y_real - ref["real32"]).max(axis=1)))
         problems.append(f"max |dv| {real32['max_abs']:.3g} m/s > tolerance {tol:g} ({precision}) on real windows "
@@ -497,17 +518,23 @@ def _tensor_check(entry: Mapping[str, Any], runner: Callable, x_real: np.ndarray
         problems.append(f"edge case {worst['case']!r}: |dv| {worst['max_abs']:.3g} m/s > {tol:g}*(1+|v_ref|) "
                         f"(output {worst['output']} vs reference {worst['reference']})")
     details = {
-        "precision": precision, "tolerance_max_abs": tol,
+        "precision": precision, "tolerance_max_abs": tol, "bounds": bounds, "int8_error": figures,
+        "typical_speed": speed, "warnings": notes,
         "edge_rule": ("|dv| <= tol*(1+|v_ref|)" if judge_edges else "reported only (int8 clips out-of-calibration inputs)"),
         "real_vs_fp32": real32, "real_vs_fp64": real64, "edge_vs_fp32": edge32, "edge_vs_fp64": edge64,
         "edge_cases": per_edge, "windows": int(len(x_real)), "edge_windows": int(len(x_edge)),
     }
+    warn = f" [warning: {'; '.join(notes)}]" if notes else ""
     if problems:
-        return Check("tensors", "failed", "; ".join(problems), details)
+        return Check("tensors", "failed", "; ".join(problems) + warn, details)
+    if figures:
+        edge_note = (f", median {figures['p50_abs']:.3g} <= {bounds['p50_abs']:.3g}, p90 {figures['p90_abs']:.3g} <= "
+                     f"{bounds['p90_abs']:.3g}, edge cases max |dv| {edge32['max_abs']:.3g} (reported only)")
+        return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:.3g} m/s{edge_note}{warn}", details)
     edge_note = (f", edge cases {edge32['max_scaled']:.2g} scaled" if judge_edges
                  else f", edge cases max |dv| {edge32['max_abs']:.3g} (reported only)")
     return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:g} m/s (vs float64 "
-                                      f"{real64['max_abs']:.3g}){edge_note}", details)
+                                      f"{real64['max_abs']:.3g}){edge_note}{warn}", details)
 
 
 def _trajectory_check(entry: Mapping[str, Any], runner: Callable, sequences: Sequence[Any], ref: Mapping[str, Any],
@@ -518,8 +545,8 @@ def _trajectory_check(entry: Mapping[str, Any], runner: Callable, sequences: Seq
         return Check("trajectories", "skipped", "no sequence longer than a window")
     recorder = _Recorder(runner)
     result = evaluate_sequences(recorder, sequences, window, _STEP_FRAMES)
-    bound = _ate_bound(entry)
-    one_sided = entry["precision"] == "int8"
+    bounds, notes = _bounds(entry)
+    bound = bounds["ate_change_pct"]
     ref_mean = ref["mean"]
     change = {k: _change_pct(result["mean"][k], ref_mean[k]) for k in ("ate", "rte", "pde")}
     per_seq = []
@@ -530,17 +557,16 @@ def _trajectory_check(entry: Mapping[str, Any], runner: Callable, sequences: Seq
                         "ate_change_pct": _change_pct(mine["ate"], theirs["ate"])})
     velocity = _errors(recorder.all(), ref["velocities"]) if len(recorder.all()) == len(ref["velocities"]) else {}
     details = {"mean": result["mean"], "reference_mean": ref_mean, "change_pct": change, "ate_change_pct": change["ate"],
-               "bound_pct": bound, "rule": "increase only" if one_sided else "either way", "sequences": per_seq,
+               "bound_pct": bound, "rule": "either way", "sequences": per_seq, "warnings": notes,
                "velocity_vs_fp32": velocity, "windows": int(len(recorder.all()))}
     ate_change = change["ate"]
-    exceeded = (ate_change > bound) if one_sided else (abs(ate_change) > bound)
-    if not np.isfinite(ate_change) or exceeded:
-        rule = f"> +{bound:g} %" if one_sided else f"beyond ±{bound:g} %"
+    warn = f" [warning: {'; '.join(notes)}]" if notes else ""
+    if not np.isfinite(ate_change) or abs(ate_change) > bound:
         return Check("trajectories", "failed",
                      f"mean ATE {result['mean']['ate']:.4f} m vs reference {ref_mean['ate']:.4f} m: change "
-                     f"{ate_change:+.3f} % {rule} ({entry['precision']})", details)
+                     f"{ate_change:+.3f} % beyond ±{bound:g} % ({entry['precision']}){warn}", details)
     return Check("trajectories", "passed", f"ATE {result['mean']['ate']:.4f} m, change {round(ate_change, 3) + 0.0:+.3f} % "
-                                           f"(bound {'+' if one_sided else '±'}{bound:g} %)", details)
+                                           f"(bound ±{bound:g} %){warn}", details)
 
 
 def _change_pct(value: float, reference: float) -> float:
@@ -567,7 +593,7 @@ def _budget(ckpt: Any, budget: Any) -> BudgetResult:
 def verify(
     ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any = None, budget: Any = None,
     windows: int = 256, seed: int = 0, trajectory_seconds: float = 180.0, names: Iterable[str] | None = None,
-    threads: int | None = 1, progress: bool = False,
+    threads: int | None = 1, progress: bool = False, require: Iterable[str] | str | None = None,
 ) -> VerifyReport:
     """Check every artifact of `artifact_dir` (its manifest.json) against the checkpoint `ckpt`.
 
@@ -576,7 +602,9 @@ def verify(
     (default: models/<arch>/budget.toml), or False to skip the budget check. `windows`: real windows in
     the tensor check; `trajectory_seconds`: data per artifact for the trajectory check; `names`: only these
     artifacts; `threads`: torch threads meanwhile (1, the fastest on a shared CPU; None leaves torch's
-    setting; ONNX Runtime sessions use one thread). Raises CheckpointError / BudgetError /
+    setting; ONNX Runtime sessions use one thread); `require`: formats the manifest must hold (names or a
+    comma list; default `names` if given, else DEFAULT_REQUIRED: every format the exporter always writes).
+    Raises CheckpointError / BudgetError /
     VerifyInputError for unusable input; check failures are in the report (`.passed`, `.failures()`).
     """
     import torch
@@ -586,13 +614,15 @@ def verify(
         torch.set_num_threads(int(threads))
     try:
         return _verify(ckpt, artifact_dir, data=data, budget=budget, windows=windows, seed=seed,
-                       trajectory_seconds=trajectory_seconds, names=names, progress=progress)
+                       trajectory_seconds=trajectory_seconds, names=names, progress=progress,
+                       require=required_formats(require, names))
     finally:
         torch.set_num_threads(previous_threads)
 
 
 def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: Any, windows: int, seed: int,
-            trajectory_seconds: float, names: Iterable[str] | None, progress: bool) -> VerifyReport:
+            trajectory_seconds: float, names: Iterable[str] | None, progress: bool,
+            require: list[str]) -> VerifyReport:
     from .checkpoint import Checkpoint, load_checkpoint
     from .console import step
     from .export.runners import load_runner
@@ -651,6 +681,7 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
             file_check = res.checks[-1]
             if file_check.details.get("size_bytes") is not None:
                 res.size_bytes = file_check.details["size_bytes"]
+            res.checks.append(_timed(lambda: _contents_check(entry, directory, config, manifest)))
             runner = None
             if (directory / entry["path"]).is_file():
                 try:
@@ -676,9 +707,15 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
                                           checks=[Check("export", "failed", f"export failed: {item.get('error', '?')}")]))
     for item in manifest.get("skipped", []) or []:
         if wanted is None or item.get("name") in wanted:
+            status, why = ("failed", "required format not exported") if item.get("name") in require else (
+                "skipped", "not exported")
             results.append(ArtifactResult(name=str(item.get("name")), format=str(item.get("format", "-")), precision="-",
                                           runtime="-", path="-", size_bytes=None,
-                                          checks=[Check("export", "skipped", f"not exported: {item.get('reason', '?')}")]))
+                                          checks=[Check("export", status, f"{why}: {item.get('reason', '?')}")]))
+
+    results += _required_results(manifest, require)
+    if wanted is None:
+        results.append(_folder_result(manifest, directory))
 
     budget_result = None
     if budget is not False:
@@ -695,6 +732,108 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
     )
 
 
+DEFAULT_REQUIRED = ("onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16")  # executorch is an optional extra
+# an unexpected file with one of these suffixes is a model (or builds a runtime) that no check has seen: a failure
+MODEL_SUFFIXES = (".onnx", ".ort", ".pt", ".pth", ".ptl", ".pte", ".tflite", ".mlmodel", ".config")
+
+
+def required_formats(require: Iterable[str] | str | None, names: Iterable[str] | None = None) -> list[str]:
+    """The formats a manifest must hold: `require` (names, a comma list, 'all', or 'none'), else `names`, else
+    DEFAULT_REQUIRED. VerifyInputError for an unknown name."""
+    from .export.manifest import parse_formats
+
+    if require is None:
+        return list(names) if names is not None else list(DEFAULT_REQUIRED)
+    if isinstance(require, str) and require.strip().lower() == "none":
+        return []
+    try:
+        return parse_formats(require)
+    except ValueError as exc:
+        raise VerifyInputError(f"--require: {exc}") from None
+
+
+def _required_results(manifest: Mapping[str, Any], require: Sequence[str]) -> list[ArtifactResult]:
+    """A failed `export` check for every required format the manifest lacks, and one for an empty manifest."""
+    listed = {a["name"] for a in manifest["artifacts"]}
+    failed = {str(f.get("name")) for f in manifest.get("failed", []) or [] if isinstance(f, Mapping)}
+    skipped = {str(s.get("name")) for s in manifest.get("skipped", []) or [] if isinstance(s, Mapping)}
+    out = []
+    if not manifest["artifacts"]:
+        out.append(("manifest", "the manifest lists no artifacts: nothing was verified"))
+    for name in require:
+        if name not in listed and name not in failed and name not in skipped:
+            out.append((name, f"required format {name} is not in the manifest (deleted, or not exported; "
+                              "--require names the formats this folder must hold)"))
+    return [ArtifactResult(name=name, format="-", precision="-", runtime="-", path="-", size_bytes=None,
+                           checks=[Check("export", "failed", message)]) for name, message in out]
+
+
+def _folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResult:
+    """Every file in the folder is the manifest, an artifact, or one of its hashed `files`; others are named."""
+    from .checkpoint import file_sha256
+
+    known = {MANIFEST_NAME} | {a["path"] for a in manifest["artifacts"]}
+    problems, warnings, checked = [], [], []
+    for item in manifest.get("files", []) or []:
+        known.add(item["path"])
+        path = directory / item["path"]
+        if not path.is_file():
+            problems.append(f"{item['path']} is missing")
+        elif file_sha256(path) != item["sha256"]:
+            problems.append(f"{item['path']} changed after export (sha256 {file_sha256(path)[:12]}… != manifest "
+                            f"{item['sha256'][:12]}…)")
+        else:
+            checked.append(item["path"])
+    unexpected = sorted(p.relative_to(directory).as_posix() for p in directory.rglob("*")
+                        if (p.is_file() or p.is_symlink()) and p.relative_to(directory).as_posix() not in known)
+    models = [u for u in unexpected if Path(u).suffix.lower() in MODEL_SUFFIXES]
+    others = [u for u in unexpected if u not in models]
+    if models:
+        problems.append(f"unexpected model file(s) the manifest does not hash: {', '.join(models[:8])}")
+    if others:
+        warnings.append(f"unexpected file(s), not verified: {', '.join(others[:8])}"
+                        + (f" … ({len(others)} in all)" if len(others) > 8 else ""))
+    details = {"hashed": checked, "unexpected": unexpected, "unexpected_models": models, "warnings": warnings}
+    if problems:
+        check = Check("files", "failed", "; ".join(problems + warnings), details)
+    else:
+        check = Check("files", "passed", f"{len(known)} file(s) accounted for"
+                      + (f"; warning: {warnings[0]}" if warnings else ""), details)
+    return ArtifactResult(name="folder", format="-", precision="-", runtime="-", path=".", size_bytes=None,
+                          checks=[check])
+
+
+def _contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any]) -> Check:
+    """Precision, input shape and graph form read from the file, against its manifest entry and its slot."""
+    from .artifact_contents import identity_problems, read_contents
+    from .export.manifest import ARTIFACTS
+
+    path = directory / entry["path"]
+    if not path.is_file():
+        return Check("contents", "skipped", "not read: artifact file missing")
+    slot = ARTIFACTS.get(entry["name"])
+    problems = []
+    if slot is None:
+        problems.append(f"{entry['name']!r} is not a slot of the exporter ({', '.join(ARTIFACTS)})")
+    else:
+        differ = [k for k in ("path", "format", "runtime", "precision", "batch") if entry.get(k) != slot[k]]
+        if differ:
+            problems.append("the manifest entry differs from the slot's " + ", ".join(
+                f"{k} ({entry.get(k)!r} vs {slot[k]!r})" for k in differ))
+    try:
+        facts = read_contents(path, entry["runtime"])
+    except Exception as exc:  # not the format it claims to be
+        return Check("contents", "failed", f"cannot read {path.name} as {entry['format']}: {_first_line(exc)}")
+    problems += identity_problems(entry, slot, facts, config, manifest["source_checkpoint"].get("sha256"))
+    details = {k: v for k, v in facts.items() if k != "metadata"}
+    if problems:
+        return Check("contents", "failed", f"{path.name}: " + "; ".join(problems), details)
+    if not facts.get("read"):
+        return Check("contents", "skipped", facts.get("reason", "not read"), details)
+    shape = f"batch {facts.get('batch', '?')}, window {facts.get('window', '?')}"
+    return Check("contents", "passed", f"{facts['precision']}, {shape} as the slot and the manifest say", details)
+
+
 def _guarded(name: str, fn: Callable[[], Check]) -> Check:
     try:
         return fn()
@@ -709,14 +848,15 @@ def _cmd_verify(args: Any) -> int:
     try:
         report = verify(args.checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
                         windows=args.windows, trajectory_seconds=args.seconds, threads=args.threads,
-                        progress=not args.json)
+                        progress=not args.json, require=args.require)
     except VerifyInputError as exc:
         raise UsageError(str(exc)) from None
     if args.junit:
         report.to_junit(args.junit)
     if args.report:
-        Path(args.report).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.report).write_text(report.to_markdown(), encoding="utf-8")
+        from .writes import atomic_write_text
+
+        atomic_write_text(args.report, report.to_markdown())
     if args.json:
         print(report.to_json())
     else:
@@ -739,6 +879,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--windows", type=int, default=256, help="real windows in the tensor check (default 256)")
     p.add_argument("--seconds", type=float, default=180.0, help="seconds of data per artifact in the trajectory check")
     p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a shared 2-core CPU)")
+    p.add_argument("--require", metavar="FORMATS",
+                   help="formats the folder must hold, a comma list, 'all' or 'none' (default: every format the "
+                        f"exporter always writes: {','.join(DEFAULT_REQUIRED)})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--junit", metavar="FILE", help="write a JUnit XML file (for CI test reporters)")
     p.add_argument("--report", metavar="FILE.md", help="write a Markdown report")

@@ -89,6 +89,7 @@ def terminal(report: "VerifyReport") -> str:
                   table(["metric", "value", "limit", "ratio", "verdict"], budget_rows(report))]
     failures = report.failures()
     lines.append("")
+    lines += [f"WARNING: {w}" for w in report.warnings()]
     if failures:
         lines.append(f"FAILED ({len(failures)} check{'s' if len(failures) != 1 else ''}):")
         lines += [f"  - {f}" for f in failures]
@@ -111,6 +112,8 @@ def markdown(report: "VerifyReport") -> str:
         out += ["## Budget of the deploy model", "", f"`{report.budget.budget_file}`", ""]
         out += md_table(["metric", "value", "limit", "ratio", "verdict"], budget_rows(report)) + [""]
     failures = report.failures()
+    if report.warnings():
+        out += ["## Warnings", ""] + [f"- {w}" for w in report.warnings()] + [""]
     if failures:
         out += ["## Failures", ""] + [f"- `{f.split(':', 1)[0]}`:{f.split(':', 1)[1]}" for f in failures] + [""]
     out += ["## Per check", ""]

@@ -7,7 +7,8 @@ The verify step codes against this schema (docs/export.md shows an example):
      "reference_inputs": {"seed", "count", "description", "file", ...},
      "artifacts": [{"name", "format", "path", "runtime", "runtime_version", "precision", "batch", "opset",
                     "size_bytes", "sha256", "tolerance", "export_check", ...format-specific}],
-     "skipped": [{"name", "reason"}], "failed": [{"name", "error", "kind"}]}
+     "skipped": [{"name", "reason"}], "failed": [{"name", "error", "kind"}],
+     "files": [{"path", "sha256", "size_bytes"}]}   # every other file written (reference inputs, ORT's op config)
 
 Also here: the artifact table (file name, format, runtime, precision, batch of each format), the
 tolerances, and the seeded reference inputs every artifact is checked on.
@@ -119,6 +120,14 @@ def artifact_entry(name: str, directory: Path, *, runtime_version: str, toleranc
     return entry
 
 
+def folder_files(directory: Path, manifest: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Every file in `directory` besides the manifest and the artifacts, hashed (verify checks them too)."""
+    artifacts = {a["path"] for a in manifest.get("artifacts", [])} | {MANIFEST_NAME}
+    files = sorted(p for p in Path(directory).rglob("*") if p.is_file())
+    return [{"path": p.relative_to(directory).as_posix(), "sha256": file_sha256(p), "size_bytes": p.stat().st_size}
+            for p in files if p.relative_to(directory).as_posix() not in artifacts]
+
+
 def new_manifest(source: Mapping[str, Any], reference: Mapping[str, Any]) -> dict[str, Any]:
     import onnxruntime
     import torch
@@ -128,7 +137,7 @@ def new_manifest(source: Mapping[str, Any], reference: Mapping[str, Any]) -> dic
         "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "torch": str(torch.__version__), "onnxruntime": onnxruntime.__version__,
         "source_checkpoint": dict(source), "reference_inputs": dict(reference),
-        "artifacts": [], "skipped": [], "failed": [],
+        "artifacts": [], "skipped": [], "failed": [], "files": [],
     }
 
 

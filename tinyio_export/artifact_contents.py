@@ -1,0 +1,150 @@
+"""What an exported file *is*, read from the file itself: precision, input shape, graph form, metadata.
+
+`verify` compares this with the manifest entry and with the slot (the project's artifact table), so a file
+put in the wrong slot fails even when the manifest was edited to match it: the fp16 file as
+`tinyio.int8.onnx`, the batch-1 mobile file as `tinyio.onnx`, an fp32 model in the int8 slot.
+
+* ONNX (`.onnx`): precision from the graph (QuantizeLinear/DequantizeLinear/QLinear* or int8 initializers:
+  int8; float16 initializers or values: fp16; else fp32), the input's dims (a named batch dim is dynamic),
+  the rank of every Conv's weight (through DequantizeLinear in QDQ graphs), `tinyio.*` metadata_props;
+* ORT format (`.ort`): the input's dims and type and the metadata, from an ONNX Runtime session;
+* TorchScript / lite (`.pt`, `.ptl`, zip archives): the `tinyio.json` extra file and the storage types the
+  archive's pickles name (read as bytes, never unpickled);
+* ExecuTorch (`.pte`): not read (reported as such).
+"""
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+from typing import Any, Mapping
+
+_QUANT_OPS = {"QuantizeLinear", "DequantizeLinear", "DynamicQuantizeLinear"}
+_INT8_TYPES = ("INT8", "UINT8")
+# what each slot's file must be, beyond precision and batch (the manifest's table): graph forms in docs/export.md
+SLOT_CONV_DIMS = {"mobile": {2}, "fp16": {1}, "int8": {2}}
+
+
+def read_contents(path: str | Path, runtime: str) -> dict[str, Any]:
+    """The facts of one artifact file: precision, batch ('dynamic' or an int), channels, window, conv_dims, metadata."""
+    path = Path(path)
+    if runtime == "onnxruntime" and path.suffix == ".onnx":
+        return _onnx_contents(path)
+    if runtime == "onnxruntime":
+        return _ort_contents(path)
+    if runtime in ("torch.jit", "torch.lite"):
+        return _torch_archive_contents(path)
+    return {"read": False, "reason": f"the {runtime} format is not inspected"}
+
+
+def _dims(shape_dims: Any) -> list[Any]:
+    return [d.dim_param or "dynamic" if not d.HasField("dim_value") else int(d.dim_value) for d in shape_dims]
+
+
+def _onnx_contents(path: Path) -> dict[str, Any]:
+    import onnx
+    from onnx import TensorProto
+
+    model = onnx.load(str(path), load_external_data=False)
+    graph = model.graph
+    init_types = {TensorProto.DataType.Name(i.data_type) for i in graph.initializer}
+    value_types = {TensorProto.DataType.Name(v.type.tensor_type.elem_type) for v in graph.value_info}
+    ops = {n.op_type for n in graph.node}
+    casts_to_half = any(n.op_type == "Cast" and any(a.name == "to" and a.i == TensorProto.FLOAT16 for a in n.attribute)
+                        for n in graph.node)
+    if ops & _QUANT_OPS or any(op.startswith("QLinear") for op in ops) or init_types & set(_INT8_TYPES):
+        precision = "int8"
+    elif "FLOAT16" in init_types or "FLOAT16" in value_types or casts_to_half:
+        precision = "fp16"
+    else:
+        precision = "fp32"
+    inits = {i.name: len(i.dims) for i in graph.initializer}
+    dq_source = {n.output[0]: n.input[0] for n in graph.node if n.op_type == "DequantizeLinear"}
+    conv_dims = set()
+    for node in graph.node:
+        if node.op_type in ("Conv", "QLinearConv", "ConvInteger"):
+            weight = node.input[3] if node.op_type == "QLinearConv" else node.input[1]
+            rank = inits.get(dq_source.get(weight, weight))
+            if rank:
+                conv_dims.add(rank - 2)
+    inp = graph.input[0]
+    dims = _dims(inp.type.tensor_type.shape.dim)
+    return {"read": True, "precision": precision, "input_type": TensorProto.DataType.Name(inp.type.tensor_type.elem_type),
+            **_shape_facts(dims), "conv_dims": sorted(conv_dims), "ops": len(graph.node),
+            "metadata": {p.key: p.value for p in model.metadata_props if p.key.startswith("tinyio.")}}
+
+
+def _shape_facts(dims: list[Any]) -> dict[str, Any]:
+    def fixed(i: int) -> Any:
+        return dims[i] if len(dims) > i and isinstance(dims[i], int) and dims[i] > 0 else None
+
+    batch = fixed(0) if fixed(0) is not None else "dynamic"
+    return {"input_dims": dims, "batch": batch, "channels": fixed(1), "window": fixed(2)}
+
+
+def _ort_contents(path: Path) -> dict[str, Any]:
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    inp = session.get_inputs()[0]
+    dims = [d if isinstance(d, int) and d > 0 else "dynamic" for d in inp.shape]
+    meta = {k: v for k, v in session.get_modelmeta().custom_metadata_map.items() if k.startswith("tinyio.")}
+    precision = {"tensor(float)": "fp32", "tensor(float16)": "fp16"}.get(inp.type, inp.type)
+    return {"read": True, "precision_source": "metadata and input type", "input_type": inp.type,
+            "precision": meta.get("tinyio.precision", precision), **_shape_facts(dims), "metadata": meta}
+
+
+def _torch_archive_contents(path: Path) -> dict[str, Any]:
+    with zipfile.ZipFile(path) as archive:
+        names = archive.namelist()
+        extra = next((n for n in names if n.endswith("extra/tinyio.json")), None)
+        meta = json.loads(archive.read(extra)) if extra else {}
+        pickles = b"".join(archive.read(n) for n in names if n.endswith(".pkl"))
+    storages = {s for s in ("FloatStorage", "HalfStorage", "BFloat16Storage", "QInt8Storage", "QUInt8Storage",
+                            "CharStorage", "ByteStorage") if s.encode() in pickles}
+    if storages & {"QInt8Storage", "QUInt8Storage"}:
+        precision = "int8"
+    elif storages & {"HalfStorage", "BFloat16Storage"}:
+        precision = "fp16"
+    else:
+        precision = "fp32"
+    window = meta.get("tinyio.window")
+    return {"read": True, "precision": precision, "storages": sorted(storages),
+            "window": int(window) if str(window).isdigit() else None,
+            "metadata": {k: v for k, v in meta.items() if k.startswith("tinyio.")}}
+
+
+def identity_problems(entry: Mapping[str, Any], slot: Mapping[str, Any] | None, contents: Mapping[str, Any],
+                      config: Any, source_sha256: str | None) -> list[str]:
+    """Every way the file differs from its manifest entry, its slot, and the checkpoint's config (empty: none)."""
+    if not contents.get("read"):
+        return []
+    problems = []
+    name = entry.get("name")
+    want_precision = (slot or {}).get("precision", entry.get("precision"))
+    for label, value in (("the manifest", entry.get("precision")), (f"the {name} slot", want_precision)):
+        if contents["precision"] != value:
+            problems.append(f"the file is {contents['precision']}, {label} says {value}")
+    meta = contents.get("metadata", {})
+    if meta.get("tinyio.precision") not in (None, want_precision):
+        problems.append(f"its metadata says precision {meta['tinyio.precision']}, the {name} slot is {want_precision}")
+    if "batch" in contents:
+        want_batch = (slot or {}).get("batch", entry.get("batch"))
+        for label, value in (("the manifest", entry.get("batch")), (f"the {name} slot", want_batch)):
+            if contents["batch"] != value:
+                problems.append(f"input batch is {contents['batch']}, {label} says {value}")
+        if contents.get("channels") not in (None, config.in_channels):
+            problems.append(f"input has {contents['channels']} channels, the checkpoint {config.in_channels}")
+    window = contents.get("window") or (int(meta["tinyio.window"]) if str(meta.get("tinyio.window", "")).isdigit() else None)
+    if window is not None and window != int(config.window):
+        problems.append(f"input window is {window} frames, the checkpoint's is {config.window}")
+    want_dims = SLOT_CONV_DIMS.get(str(name))
+    if want_dims is not None and "conv_dims" in contents and contents["conv_dims"] and set(contents["conv_dims"]) != want_dims:
+        shown = lambda dims: "/".join(f"{d}-D" for d in sorted(dims))  # noqa: E731
+        problems.append(f"its convs are {shown(contents['conv_dims'])}, the {name} slot's graph form has "
+                        f"{shown(want_dims)} convs")
+    if source_sha256 and meta.get("tinyio.source_sha256") not in (None, "", source_sha256):
+        problems.append(f"its metadata names another source checkpoint ({meta['tinyio.source_sha256'][:12]}…)")
+    return problems
