@@ -16,6 +16,7 @@ from .checkpoint import CheckpointError
 from .export import ExportInputError
 from .export.command import register as register_export
 from .verify import VerifyInputError, register as register_verify
+from .writes import OutputError, describe_write_error, is_write_error
 
 EXIT_OK, EXIT_CHECK_FAILED, EXIT_UNUSABLE = 0, 1, 2
 
@@ -26,7 +27,8 @@ class UsageError(Exception):
 
 # Errors that mean "this input cannot be used": one line, exit 2, never a traceback.
 _UNUSABLE: tuple[type[BaseException], ...] = (
-    CheckpointError, BudgetError, ExportInputError, VerifyInputError, UsageError, FileNotFoundError, FileExistsError)
+    CheckpointError, BudgetError, ExportInputError, VerifyInputError, UsageError, OutputError, FileNotFoundError,
+    FileExistsError)
 
 
 def _dump_json(obj: Any) -> None:
@@ -67,8 +69,12 @@ def _cmd_fuse(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not args.force:
         raise UsageError(f"{out} exists; pass --force to overwrite it")
+    from .writes import guarded_output
+
     deploy = ckpt.model if ckpt.form == "deploy" else reparameterize(ckpt.model)
-    save_checkpoint(out, deploy, provenance={"source": str(ckpt.path), "source_sha256": ckpt.sha256, "made_by": "fuse"})
+    with guarded_output(out, directory=False, needed_bytes=8 * count_params(deploy) + 2 ** 20):
+        save_checkpoint(out, deploy, provenance={"source": str(ckpt.path), "source_sha256": ckpt.sha256,
+                                                 "made_by": "fuse"})
     result = {"source": str(ckpt.path), "out": str(out), "form": "deploy",
               "params_train": count_params(ckpt.model), "params_deploy": count_params(deploy)}
     if args.json:
@@ -134,8 +140,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     try:
         provenance = {"data": str(args.data), "val_data": args.val_data, "windows": len(train_set),
                       "step": args.step, "command": "tinyio-export " + " ".join(sys.argv[1:])}
-        result = train(train_set, val_set, out, settings, resume=args.resume, provenance=provenance)
-    except ValueError as exc:  # empty data, a resume file of other settings
+        result = train(train_set, val_set, out, settings, resume=args.resume, provenance=provenance, force=args.force)
+    except ValueError as exc:  # empty data, no or an unusable resume state, a resume file of other settings
         raise UsageError(str(exc)) from None
     if args.json:
         _dump_json(result)
@@ -303,6 +309,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _UNUSABLE as exc:
         message = str(exc) if not isinstance(exc, (FileNotFoundError, FileExistsError)) or not exc.filename else f"{exc.strerror}: {exc.filename}"
         print(f"tinyio-export: error: {message}", file=sys.stderr)
+        return EXIT_UNUSABLE
+    except OSError as exc:  # a disk that refused a write outside the guarded outputs: still one line
+        if not is_write_error(exc):
+            raise
+        print(f"tinyio-export: error: {describe_write_error(exc, Path(exc.filename or '.'))}", file=sys.stderr)
         return EXIT_UNUSABLE
     except KeyboardInterrupt:
         print("tinyio-export: interrupted", file=sys.stderr)

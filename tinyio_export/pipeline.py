@@ -132,8 +132,21 @@ def deploy(
     plots; `replay_seconds` of each are streamed through tinyio_runtime per ONNX Runtime artifact.
 
     Raises CheckpointError / BudgetError / ExportInputError / VerifyInputError / FileExistsError for unusable
-    input; check failures are in the report (`passed`, `failures`).
+    input, OutputError for an output that cannot be written; check failures are in the report (`passed`,
+    `failures`).
     """
+    from .writes import guarded_output
+
+    out = Path(out_dir)
+    with guarded_output(out, directory=True):  # the export inside re-enters this lock; reports are written after it
+        if out.exists() and any(out.iterdir()) and not force:
+            raise FileExistsError(17, "output folder exists and is not empty (pass --force to replace it)", str(out))
+        return _deploy(checkpoint, out, data=data, calib=calib, formats=formats, replay_seconds=replay_seconds,
+                       check_seconds=check_seconds)
+
+
+def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Sequence[str] | None,
+            replay_seconds: float, check_seconds: float) -> dict[str, Any]:
     import torch
 
     from .budget import load_budget
@@ -146,9 +159,6 @@ def deploy(
     from .reparam import reparameterize
     from .verify import verify
 
-    out = Path(out_dir)
-    if out.exists() and any(out.iterdir()) and not force:
-        raise FileExistsError(17, "output folder exists and is not empty (pass --force to replace it)", str(out))
     torch.set_num_threads(1)  # the fastest on a shared 2-core CPU, and what a phone's inference thread is
     steps: list[dict] = []
     started = time.perf_counter()
@@ -188,7 +198,7 @@ def deploy(
 
     with step("verify every artifact (tensors, trajectories, budget)") as note:
         report = verify(ckpt, out, data=check_sequences, trajectory_seconds=check_seconds * len(check_sequences),
-                        threads=1)
+                        threads=1, require=formats)
         note["detail"] = "passed" if report.passed else f"{len(report.failures())} failures"
     done(note, "verify")
 

@@ -189,6 +189,8 @@ def write_report(report: Mapping[str, Any], out_dir: str | os.PathLike, figures:
     body.append("<h2>Steps</h2>" + _html_table(["step", "seconds"], [[s["name"], f"{s['seconds']:.1f}"] for s in report.get("steps", [])]))
     html_text = (f"<!doctype html><html><head><meta charset='utf-8'><title>TinyIO deploy report</title>"
                  f"<style>{_CSS}</style></head><body>{''.join(body)}</body></html>\n")
-    (out / "report.md").write_text(md_text)
-    (out / "report.html").write_text(html_text)
+    from .writes import atomic_write_text
+
+    atomic_write_text(out / "report.md", md_text)
+    atomic_write_text(out / "report.html", html_text)
     return {"markdown": str(out / "report.md"), "html": str(out / "report.html")}

@@ -2,7 +2,9 @@
 
 Deterministic for a fixed seed on CPU (seeded torch and numpy generators, fixed thread count);
 resumable: after every epoch the whole state goes to `<out>.resume` (atomically), and `resume=True`
-continues from it.
+continues from it. `resume=True` without that state, an existing `out` (or state) without `resume`/`force`,
+and a `.resume` that is not ours (corrupt, random bytes, pickled code, wrong fields) are TrainInputError:
+never a silent run from scratch over an earlier one.
 """
 from __future__ import annotations
 
@@ -20,6 +22,50 @@ from .checkpoint import atomic_write, save_checkpoint
 from .console import Progress, info
 from .data.windows import WindowSet, rotate_horizontally
 from .nets import ModelConfig, build_model, default_config
+
+
+class TrainInputError(ValueError):
+    """Training cannot start as asked (no resume state, an output in the way, an unusable .resume): exit 2."""
+
+
+# what a `.resume` file holds (written by `train` below), checked before anything is loaded from it
+_RESUME_FIELDS = {"settings": dict, "model": dict, "optimizer": dict, "scheduler": dict, "torch_rng": torch.Tensor,
+                  "state": dict}
+_STATE_FIELDS = {"epoch": int, "best_val": float, "history": list}
+
+
+def load_resume_state(path: Path) -> dict[str, Any]:
+    """The contents of a `.resume` file, weights-only and checked field by field (TrainInputError otherwise)."""
+    hint = "remove it to start over (with --force), or point --out at the run it belongs to"
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # random bytes, a truncated file, pickled code (weights_only refuses it)
+        lines = str(exc).strip().splitlines()
+        reason = "it pickles objects other than tensors (loading it would run code)" if "weights" in str(exc).lower() \
+            else (lines[0][:160] if lines else type(exc).__name__)
+        raise TrainInputError(f"{path}: not a usable resume state ({reason}); {hint}") from None
+    bad = [k for k, kind in _RESUME_FIELDS.items() if not isinstance(saved, dict) or not isinstance(saved.get(k), kind)]
+    state = saved.get("state") if isinstance(saved, dict) else None
+    if not bad and isinstance(state, dict):
+        bad = [f"state.{k}" for k, kind in _STATE_FIELDS.items()
+               if not isinstance(state.get(k), kind) or isinstance(state.get(k), bool)]
+        if not bad and state["epoch"] > 0 and not isinstance(state.get("best_state"), dict):
+            bad = ["state.best_state"]
+    if bad:
+        raise TrainInputError(f"{path}: not a resume state of tinyio-export train (missing or wrong: "
+                              f"{', '.join(bad[:6])}); {hint}")
+    return saved
+
+
+def _check_start(out: Path, resume_path: Path, resume: bool, force: bool) -> None:
+    if resume and not resume_path.is_file():
+        raise TrainInputError(f"--resume: no resume state {resume_path} (nothing to continue"
+                              + (f"; {out} exists: pass --force instead of --resume to replace it)" if out.exists()
+                                 else "); train without --resume to start a run"))
+    if not resume and not force:
+        for path in (out, resume_path):
+            if path.exists():
+                raise TrainInputError(f"{path} exists; pass --force to start over (or --resume to continue its run)")
 
 
 @dataclass(frozen=True)
@@ -50,17 +96,30 @@ def _evaluate_loss(model: nn.Module, data: WindowSet, batch_size: int) -> float:
 def train(
     train_data: WindowSet, val_data: WindowSet, out: str | os.PathLike, settings: TrainSettings,
     *, resume: bool = False, provenance: dict[str, Any] | None = None, progress: bool | None = None,
-    config: ModelConfig | None = None,
+    config: ModelConfig | None = None, force: bool = False,
 ) -> dict[str, Any]:
     """Train a fresh model (or resume), write the best-validation model to `out`; returns the history.
 
-    `config` defaults to the paper's layout of `settings.arch`.
+    `config` defaults to the paper's layout of `settings.arch`. `resume`: continue from `<out>.resume` (which
+    must exist); `force`: start over even if `out` or its resume state exist. TrainInputError (exit 2) otherwise.
     """
     config = config or default_config(settings.arch)
     if len(train_data) == 0 or len(val_data) == 0:
         raise ValueError("training needs at least one training and one validation window")
     out = Path(out)
     resume_path = out.with_name(out.name + ".resume")
+    from .writes import guarded_output
+
+    # the lock on `out` covers its `.resume` too; a checkpoint and a resume state: about 4 x the weights each
+    with guarded_output(out, directory=False, needed_bytes=16 * sum(p.numel() for p in build_model(config).parameters())
+                        + 2 ** 20):
+        _check_start(out, resume_path, resume, force)
+        return _train(train_data, val_data, out, resume_path, settings, resume=resume, provenance=provenance,
+                      progress=progress, config=config)
+
+
+def _train(train_data: WindowSet, val_data: WindowSet, out: Path, resume_path: Path, settings: TrainSettings, *,
+           resume: bool, provenance: dict[str, Any] | None, progress: bool | None, config: ModelConfig) -> dict[str, Any]:
     torch.set_num_threads(settings.threads)
     torch.manual_seed(settings.seed)
     model = build_model(config)
@@ -68,17 +127,25 @@ def train(
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer, mode="min", factor=settings.plateau_factor, patience=settings.plateau_patience)
     state = {"epoch": 0, "best_val": float("inf"), "best_state": None, "history": []}
-    if resume and resume_path.is_file():
-        saved = torch.load(resume_path, map_location="cpu", weights_only=True)
+    if resume:
+        saved = load_resume_state(resume_path)
         mine, theirs = asdict(settings), dict(saved["settings"])
         mine.pop("epochs"), theirs.pop("epochs")  # extending the epoch limit is what resuming is for
         if mine != theirs:
             changed = sorted(k for k in mine if mine[k] != theirs.get(k))
-            raise ValueError(f"{resume_path} was written with other settings ({', '.join(changed)}); remove it or match them")
-        model.load_state_dict(saved["model"])
-        optimizer.load_state_dict(saved["optimizer"])
-        scheduler.load_state_dict(saved["scheduler"])
-        torch.set_rng_state(saved["torch_rng"])
+            raise TrainInputError(f"{resume_path} was written with other settings ({', '.join(changed)}); "
+                                  "remove it or match them")
+        try:
+            model.load_state_dict(saved["model"])
+            optimizer.load_state_dict(saved["optimizer"])
+            scheduler.load_state_dict(saved["scheduler"])
+            torch.set_rng_state(saved["torch_rng"])
+            if saved["state"]["best_state"] is not None:
+                build_model(config).load_state_dict(saved["state"]["best_state"])
+        except (RuntimeError, ValueError, KeyError, TypeError) as exc:
+            lines = str(exc).strip().splitlines()
+            raise TrainInputError(f"{resume_path}: does not fit this model and optimizer "
+                                  f"({lines[0][:160] if lines else type(exc).__name__})") from None
         state = saved["state"]
         info(f"resuming from {resume_path} after epoch {state['epoch']}")
 

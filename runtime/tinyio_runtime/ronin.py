@@ -311,13 +311,16 @@ def load_sequence(path) -> RoninSequence:
 
 
 def list_sequences(root) -> list:
-    """``[root]`` if ``root`` is a sequence folder, else its sorted subfolders holding ``data.hdf5``."""
+    """``[root]`` if ``root`` is a sequence folder, else its sorted subfolders holding ``data.hdf5``.
+
+    Hidden folders (``.seq_000.tmp-*`` of an interrupted write, anything starting with ``.``) are never sequences.
+    """
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: no such directory")
     if (root / DATA_FILE).is_file():
         return [root]
-    return sorted(p for p in root.iterdir() if p.is_dir() and (p / DATA_FILE).is_file())
+    return sorted(p for p in root.iterdir() if not p.name.startswith(".") and p.is_dir() and (p / DATA_FILE).is_file())
 
 
 def load_sequences(root) -> list:

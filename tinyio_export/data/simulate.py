@@ -495,9 +495,30 @@ def simulate_dataset(out_dir, sequences: int, minutes: float, seed: int,
     (existing ones are replaced). ``progress(i, n)`` is called after each
     sequence with ``i`` = number of sequences written so far (1..n).
     """
+    from ..writes import guarded_output
+
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     n = int(sequences)
+    with guarded_output(out, directory=True, in_place=True, stale=SEQUENCE_STAGING, stale_in=out,
+                        needed_bytes=_needed_bytes(n, minutes, rate_hz)):
+        out.mkdir(parents=True, exist_ok=True)
+        return _simulate_into(out, n, minutes, seed, progress, rate_hz=rate_hz, noise=noise)
+
+
+# What a killed write_sequence leaves in the dataset folder (removed by the next run, under its lock), and the
+# disk a sequence takes: 1.73 MB per minute at 200 Hz measured (the bundled held-out split), 2 with a margin.
+SEQUENCE_STAGING = (".seq_*.tmp-*", ".seq_*.old-*")
+BYTES_PER_SEQUENCE_MINUTE = 2 * 2 ** 20
+
+
+def _needed_bytes(sequences: int, minutes: float, rate_hz: float) -> int:
+    """Disk the dataset will take (0 when the arguments are not finite: the simulator refuses those itself)."""
+    total = BYTES_PER_SEQUENCE_MINUTE * max(sequences, 0) * float(minutes) * float(rate_hz) / 200
+    return int(total) if np.isfinite(total) and total > 0 else 0
+
+
+def _simulate_into(out: Path, n: int, minutes: float, seed: int, progress: Optional[Callable[[int, int], None]], *,
+                   rate_hz: float, noise: bool) -> list:
     paths = []
     for i in range(n):
         sim = simulate_sequence(sequence_seed(seed, i), minutes, rate_hz, noise=noise,

@@ -21,9 +21,15 @@ import uuid
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from ..writes import check_free_space, guarded_output, is_write_error
 from .manifest import ARTIFACTS, FORMATS, INT8_ATE_CHANGE_PCT, INT8_TOLERANCE_FACTOR, TOLERANCE, parse_formats
 
 __all__ = ["export_artifacts", "exit_code", "ExportInputError", "FORMATS", "ARTIFACTS", "load_runner"]
+
+
+def _bound(measured: float) -> float:
+    """An int8 tolerance from a measured error: INT8_TOLERANCE_FACTOR times it, 3 significant digits."""
+    return float(f"{max(INT8_TOLERANCE_FACTOR * measured, 1e-6):.3g}")
 
 
 class ExportInputError(ValueError):
@@ -84,6 +90,18 @@ def _prepare_out(out: Path, force: bool) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
 
 
+# Peak staging of one export, in bytes per deploy-model parameter (fp32 files, int8 candidates, work files):
+# measured 146 MB for the demo checkpoint's 2.97 M deploy parameters (49 B/param); 64 leaves a margin.
+STAGING_BYTES_PER_PARAM = 64
+STAGING_BYTES_FIXED = 32 * 2 ** 20  # reference inputs, manifest, small models' fixed overheads
+
+
+def estimate_export_bytes(model: Any) -> int:
+    """Free space an export of `model` needs at its peak (the staging folder before the swap)."""
+    params = sum(p.numel() for p in model.parameters())
+    return int(STAGING_BYTES_PER_PARAM * params + STAGING_BYTES_FIXED)
+
+
 def _swap_in(staging: Path, out: Path) -> None:
     """Put the finished staging folder at `out`; an existing `out` is moved aside first and removed after."""
     if out.is_dir() and not any(out.iterdir()):
@@ -111,13 +129,7 @@ def export_artifacts(checkpoint: Any, out_dir: str | os.PathLike, formats: Seque
     default the bundled `heldout` split). Raises CheckpointError / FileExistsError / ExportInputError
     for unusable input before anything is written.
     """
-    import numpy as np
-    import torch
-
     from ..checkpoint import Checkpoint, load_checkpoint
-    from ..nets import config_to_dict
-    from ..reparam import reparameterize
-    from . import manifest as mf
 
     explicit = formats is not None
     try:
@@ -125,8 +137,24 @@ def export_artifacts(checkpoint: Any, out_dir: str | os.PathLike, formats: Seque
     except ValueError as exc:
         raise ExportInputError(str(exc)) from None
     out = Path(out_dir)
-    _prepare_out(out, force)
-    ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
+    with guarded_output(out, directory=True):  # symlink, mount point, read-only, a live export; stale staging
+        _prepare_out(out, force)
+        ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
+        return _export_locked(ckpt, out, wanted, explicit, calib_dir=calib_dir, ate_fn=ate_fn, progress=progress,
+                              heldout_dir=heldout_dir, latency_runs=latency_runs, max_calib_windows=max_calib_windows,
+                              reference_count=reference_count, max_excluded=max_excluded)
+
+
+def _export_locked(ckpt: Any, out: Path, wanted: list[str], explicit: bool, *, calib_dir: Any, ate_fn: Any,
+                   progress: bool, heldout_dir: Any, latency_runs: int, max_calib_windows: int, reference_count: int,
+                   max_excluded: int | None) -> dict:
+    import numpy as np
+    import torch
+
+    from ..nets import config_to_dict
+    from ..reparam import reparameterize
+    from . import manifest as mf
+
     reference_model = ckpt.model.eval()
     deploy = reference_model if ckpt.form == "deploy" else reparameterize(reference_model)
     config = deploy.config
@@ -146,6 +174,7 @@ def export_artifacts(checkpoint: Any, out_dir: str | os.PathLike, formats: Seque
 
         calib_windows = calibration_windows(calib_seqs, config.window, 10, max_calib_windows)
 
+    check_free_space(out, estimate_export_bytes(deploy))
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     work = staging / ".work"
     work.mkdir()
@@ -167,6 +196,7 @@ def export_artifacts(checkpoint: Any, out_dir: str | os.PathLike, formats: Seque
         shutil.rmtree(work, ignore_errors=True)
         if "onnx" not in wanted:
             (staging / ARTIFACTS["onnx"]["path"]).unlink(missing_ok=True)
+        manifest["files"] = mf.folder_files(staging, manifest)
         mf.write_manifest(staging, manifest)
         _swap_in(staging, out)
     finally:
@@ -243,6 +273,8 @@ class _Exporter:
             if self.progress:
                 console.info(f"  skipped {name}: {exc}")
         except (CheckFailed, ExportInputError, Exception) as exc:
+            if is_write_error(exc):  # a full or read-only disk fails every later format too: stop the export
+                raise
             kind = "check" if isinstance(exc, CheckFailed) else "input" if isinstance(exc, ExportInputError) else "error"
             entry = {"name": name, "error": str(exc) if kind != "error" else _first_line(exc), "kind": kind}
             entry.update(getattr(exc, "details", {}))
@@ -388,20 +420,27 @@ class _Exporter:
         import numpy as np
         import torch
 
+        from ..verify_rules import int8_error_figures
         from .manifest import max_diffs
         from .runners import load_runner
 
         x = np.concatenate(basis)
         with torch.no_grad():
             want = np.concatenate([self.ckpt.model(torch.from_numpy(x[i:i + 256])).numpy() for i in range(0, len(x), 256)])
-        wide = max_diffs(load_runner({"name": "int8", **ARTIFACTS["int8"]}, self.staging)(x), want)
+        y = load_runner({"name": "int8", **ARTIFACTS["int8"]}, self.staging)(x)
+        wide = max_diffs(y, want)
         measured = max(check["max_abs_diff"], wide["max_abs_diff"])
-        bound = max(INT8_TOLERANCE_FACTOR * measured, 1e-6)
+        # the file's own per-window error distribution on the data windows (what verify judges, verify_rules)
+        spread = int8_error_figures(y, want)
         check.update(passed=True, ate_change_pct=report["ate_change_pct"], data_windows=int(len(x)),
-                     data_max_abs_diff=wide["max_abs_diff"], data_max_rel_diff=wide["max_rel_diff"])
-        tolerance = {"max_abs": float(f"{bound:.3g}"), "ate_change_pct": INT8_ATE_CHANGE_PCT,
-                     "rule": (f"max_abs = {INT8_TOLERANCE_FACTOR} x the largest max abs diff measured at export "
-                              f"(reference inputs and {len(x)} calibration/held-out windows)")}
+                     data_max_abs_diff=wide["max_abs_diff"], data_max_rel_diff=wide["max_rel_diff"],
+                     data_error=spread)
+        tolerance = {"max_abs": _bound(measured), "p50_abs": _bound(spread["p50_abs"]),
+                     "p90_abs": _bound(spread["p90_abs"]), "ate_change_pct": INT8_ATE_CHANGE_PCT,
+                     "rule": (f"{INT8_TOLERANCE_FACTOR} x what the export measured on this file: max_abs of the "
+                              f"largest max abs diff (reference inputs and {len(x)} calibration/held-out windows), "
+                              "p50_abs / p90_abs of the median / 90th percentile per-window error on those windows; "
+                              "verify applies them only where tighter than the project's rules")}
         return {"check": check, "tolerance": tolerance, "opset": report.pop("opset", None), "quantization": report,
                 "_detail": f"{report['activation_type']} {report['calibration_method']}, "
                            f"ATE {report['ate_change_pct']:+.2f} %, {len(report['excluded_nodes'])} in float"}

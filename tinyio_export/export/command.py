@@ -75,6 +75,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     except ExportInputError as exc:
         print(f"tinyio-export: error: {exc}", file=sys.stderr)
         return 2
+    # OutputError (a busy, full, read-only, symlinked or mounted --out) reaches cli.main: one line, exit 2
     if args.json:
         print(json.dumps(manifest, indent=2, default=str))
     else:
