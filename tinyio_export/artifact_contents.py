@@ -69,8 +69,9 @@ def _onnx_contents(path: Path) -> dict[str, Any]:
                 conv_dims.add(rank - 2)
     inp = graph.input[0]
     dims = _dims(inp.type.tensor_type.shape.dim)
-    return {"read": True, "precision": precision, "input_type": TensorProto.DataType.Name(inp.type.tensor_type.elem_type),
-            **_shape_facts(dims), "conv_dims": sorted(conv_dims), "ops": len(graph.node),
+    input_type = TensorProto.DataType.Name(inp.type.tensor_type.elem_type)
+    return {"read": True, "precision": precision, "input_type": input_type, **_shape_facts(dims),
+            "conv_dims": sorted(conv_dims), "ops": len(graph.node),
             "metadata": {p.key: p.value for p in model.metadata_props if p.key.startswith("tinyio.")}}
 
 
@@ -137,11 +138,13 @@ def identity_problems(entry: Mapping[str, Any], slot: Mapping[str, Any] | None, 
                 problems.append(f"input batch is {contents['batch']}, {label} says {value}")
         if contents.get("channels") not in (None, config.in_channels):
             problems.append(f"input has {contents['channels']} channels, the checkpoint {config.in_channels}")
-    window = contents.get("window") or (int(meta["tinyio.window"]) if str(meta.get("tinyio.window", "")).isdigit() else None)
+    meta_window = str(meta.get("tinyio.window", ""))
+    window = contents.get("window") or (int(meta_window) if meta_window.isdigit() else None)
     if window is not None and window != int(config.window):
         problems.append(f"input window is {window} frames, the checkpoint's is {config.window}")
     want_dims = SLOT_CONV_DIMS.get(str(name))
-    if want_dims is not None and "conv_dims" in contents and contents["conv_dims"] and set(contents["conv_dims"]) != want_dims:
+    have_dims = set(contents.get("conv_dims") or ())
+    if want_dims is not None and have_dims and have_dims != want_dims:
         shown = lambda dims: "/".join(f"{d}-D" for d in sorted(dims))  # noqa: E731
         problems.append(f"its convs are {shown(contents['conv_dims'])}, the {name} slot's graph form has "
                         f"{shown(want_dims)} convs")

@@ -119,7 +119,8 @@ def train(
 
 
 def _train(train_data: WindowSet, val_data: WindowSet, out: Path, resume_path: Path, settings: TrainSettings, *,
-           resume: bool, provenance: dict[str, Any] | None, progress: bool | None, config: ModelConfig) -> dict[str, Any]:
+           resume: bool, provenance: dict[str, Any] | None, progress: bool | None,
+           config: ModelConfig) -> dict[str, Any]:
     torch.set_num_threads(settings.threads)
     torch.manual_seed(settings.seed)
     model = build_model(config)

@@ -5,17 +5,22 @@ For a checkpoint and an export folder (its manifest.json), checked in this order
 * **checkpoint**: the checkpoint's sha256 (and config) equal the manifest's `source_checkpoint`;
 * per artifact of the manifest, each run in its own runtime (`export.runners.load_runner`):
   1. **file**: the file exists and its sha256 equals the manifest's (a file changed after export fails);
+  1b. **contents**: precision, input shape and graph form read from the file (`artifact_contents`) match the
+     manifest entry and the exporter's slot;
   2. **tensors**: velocities on a fixed, seeded input set against the checkpoint's model in eval mode, in
      float32 (what is judged) and float64 (reported, to tell export error from float32 rounding). The
      set: windows of real sequences (seeded sample plus the windows holding each channel's extremes) and
      edge cases (zeros, accelerometer saturated at +-16 g, gyro at +-2000 deg/s, step changes). Real
-     windows are judged by max |dv| <= tol (fp32 1e-4, fp16 1e-2, int8 the manifest's bound); edge cases,
+     windows are judged by max |dv| <= tol (fp32 1e-4, fp16 1e-2; int8 by the median, p90 and max of its
+     per-window error, `verify_rules`); edge cases,
      whose outputs can be large, by |dv| <= tol * (1 + |v_ref|) for fp32/fp16, int8 edge cases are
      reported only (saturated inputs are clipped by int8 quantization by design). Any non-finite output fails;
   3. **trajectories**: RoNIN reconstruction (`evaluate.evaluate_sequences`) on a few minutes of
      sequences; ATE, RTE, PDE beside the reference's; the mean-ATE change in percent must stay within
-     the artifact's bound (fp32 0.1 %, fp16 1 %, both ways; int8 the manifest's `ate_change_pct`,
-     an increase only). See docs/ci.md for the reasoning behind the numbers;
+     the artifact's bound, either way (fp32 0.1 %, fp16 1 %, int8 5 %; a manifest may only tighten a bound).
+     See docs/ci.md for the reasoning behind the numbers;
+* **export**: every required format (`--require`, default DEFAULT_REQUIRED) is in the manifest, and it
+  lists at least one artifact; **files** (`folder`): every other file is hashed by the manifest or named;
 * **budget**: params, FLOPs and peak memory of the deploy model (reparameterized checkpoint) against
   models/<arch>/budget.toml.
 
@@ -239,7 +244,7 @@ def _files_problems(m: Mapping[str, Any], directory: Path) -> list[str]:
         return ["files is not a list"]
     root, problems = directory.resolve(), []
     for i, item in enumerate(files):
-        if not isinstance(item, dict) or not all(isinstance(item.get(k), str) and item.get(k) for k in ("path", "sha256")):
+        if not isinstance(item, dict) or not all(isinstance(item.get(k), str) and item[k] for k in ("path", "sha256")):
             problems.append(f"files[{i}] is not an object with path and sha256")
         elif root not in (root / item["path"]).resolve().parents:
             problems.append(f"files[{i}]: path {item['path']!r} leaves the artifact directory")
@@ -530,7 +535,8 @@ def _tensor_check(entry: Mapping[str, Any], runner: Callable, x_real: np.ndarray
     if figures:
         edge_note = (f", median {figures['p50_abs']:.3g} <= {bounds['p50_abs']:.3g}, p90 {figures['p90_abs']:.3g} <= "
                      f"{bounds['p90_abs']:.3g}, edge cases max |dv| {edge32['max_abs']:.3g} (reported only)")
-        return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:.3g} m/s{edge_note}{warn}", details)
+        return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:.3g} m/s{edge_note}{warn}",
+                     details)
     edge_note = (f", edge cases {edge32['max_scaled']:.2g} scaled" if judge_edges
                  else f", edge cases max |dv| {edge32['max_abs']:.3g} (reported only)")
     return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:g} m/s (vs float64 "

@@ -97,7 +97,8 @@ def check_output_path(target: Path, *, directory: bool, in_place: bool = False) 
     if not parent.is_dir():
         raise OutputError(f"{parent} is not a directory")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise OutputError(f"cannot write into {parent}: {'read-only file system' if _read_only(parent) else 'permission denied'}")
+        reason = "read-only file system" if _read_only(parent) else "permission denied"
+        raise OutputError(f"cannot write into {parent}: {reason}")
 
 
 def _existing_ancestor(path: Path) -> Path:

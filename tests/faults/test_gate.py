@@ -95,7 +95,8 @@ def test_int8_trajectory_bound_is_two_sided(heldout_crops):
                               ref, 200)
     assert check.details["ate_change_pct"] == pytest.approx(-20.0)
     assert check.status == "failed" and "beyond ±5 %" in check.message
-    same = _trajectory_check({"precision": "int8"}, model, heldout_crops, {**result, "velocities": np.zeros((0, 2))}, 200)
+    ref_same = {**result, "velocities": np.zeros((0, 2))}
+    same = _trajectory_check({"precision": "int8"}, model, heldout_crops, ref_same, 200)
     assert same.status == "passed" and same.details["rule"] == "either way"
 
 

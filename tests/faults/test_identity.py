@@ -59,5 +59,6 @@ def test_every_exported_file_reads_as_its_slot(tmp_path):
     assert {n: f["precision"] for n, f in facts.items() if f["read"]} == {
         n: a["precision"] for n, a in ((a["name"], a) for a in manifest["artifacts"]) if facts[n]["read"]}
     assert facts["mobile"]["batch"] == 1 and facts["onnx"]["batch"] == "dynamic" and facts["int8"]["batch"] == "dynamic"
-    assert facts["mobile"]["conv_dims"] == [2] and facts["fp16"]["conv_dims"] == [1] and facts["int8"]["conv_dims"] == [2]
+    assert facts["mobile"]["conv_dims"] == [2] and facts["fp16"]["conv_dims"] == [1]
+    assert facts["int8"]["conv_dims"] == [2]
     assert facts["ort"]["window"] == 200 and facts["torchscript"]["storages"] == ["FloatStorage"]

@@ -22,7 +22,8 @@ def test_a_killed_export_leaves_staging_that_the_next_export_removes(tmp_path, c
     _, ckpt, _, _, _ = small_export()
     out = tmp_path / "artifacts"
     child = subprocess.Popen([sys.executable, "-m", "tinyio_export", "export", str(ckpt), "--out", str(out),
-                              "--formats", "onnx,fp16", "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              "--formats", "onnx,fp16", "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
     while not list(tmp_path.glob(".artifacts.partial-*/*")) and time.monotonic() < deadline and child.poll() is None:
         time.sleep(0.05)

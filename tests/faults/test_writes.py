@@ -69,7 +69,8 @@ def test_the_lock_is_reentrant_in_one_process_and_removed_after(tmp_path):
     assert not lock.exists()
 
 
-@pytest.mark.parametrize("err", [errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EBUSY, errno.EDQUOT])
+@pytest.mark.parametrize("err", [errno.ENOSPC, errno.EROFS, errno.EACCES, errno.EBUSY, errno.EDQUOT],
+                         ids=errno.errorcode.get)
 def test_a_write_error_mid_export_exits_2_and_leaves_nothing(tmp_path, capsys, monkeypatch, ckpt, err):
     from tinyio_export.export import torchscript
 
@@ -211,3 +212,22 @@ def test_simulate_write_error_exits_2_and_leaves_no_sequence(tmp_path, capsys, m
     code, _, err = run(capsys, "simulate", "--out", out, "--sequences", "2", "--minutes", "0.2")
     one_line_error(code, err, "No space left on device")
     assert sorted(p.name for p in out.iterdir()) == ["seq_000"]  # the finished one stays, nothing half-written
+
+
+def test_train_write_errors_exit_2_and_leave_no_checkpoint_or_state(tmp_path, capsys, monkeypatch):
+    from tinyio_export import train as train_module
+    from tinyio_export.data.simulate import simulate_dataset
+
+    data = tmp_path / "data"
+    simulate_dataset(data, sequences=2, minutes=0.5, seed=5)
+
+    def full(path, write):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+
+    monkeypatch.setattr(train_module, "atomic_write", full)
+    out = tmp_path / "run" / "model.pt"
+    out.parent.mkdir()
+    code, _, err = run(capsys, "train", "--data", data, "--out", out, "--epochs", "1", "--max-batches", "1",
+                       "--batch-size", "16", "--step", "50")
+    one_line_error(code, err, "No space left on device")
+    assert list(out.parent.iterdir()) == []
