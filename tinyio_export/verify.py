@@ -615,6 +615,7 @@ def verify(
     """
     import torch
 
+    names = list(names) if names is not None else None  # read twice below: a generator would be used up
     previous_threads = torch.get_num_threads()
     if threads is not None:
         torch.set_num_threads(int(threads))

@@ -115,8 +115,9 @@ def _read_only(path: Path) -> bool:
         return False
 
 
-def lock_path(target: Path) -> Path:
-    return target.parent / f".{target.name}{LOCK_SUFFIX}"
+def lock_path(target: Path, inside: bool = False) -> Path:
+    """The lock file of `target`: beside it, or (for a folder written in place) inside it."""
+    return target / f".tinyio-export{LOCK_SUFFIX}" if inside else target.parent / f".{target.name}{LOCK_SUFFIX}"
 
 
 def _holder(path: Path) -> str:
@@ -129,10 +130,13 @@ def _holder(path: Path) -> str:
 
 
 @contextmanager
-def output_lock(target: str | os.PathLike) -> Iterator[Path]:
-    """Hold the lock on `target` (re-entrant within this process); OutputError at once when another run holds it."""
+def output_lock(target: str | os.PathLike, inside: bool = False) -> Iterator[Path]:
+    """Hold the lock on `target` (re-entrant within this process); OutputError at once when another run holds it.
+
+    `inside`: keep the lock file inside the folder `target` (written in place: its parent may be read-only).
+    """
     target = Path(os.path.abspath(target))
-    path = lock_path(target)
+    path = lock_path(target, inside)
     key = str(path)
     if key in _HELD:
         _HELD[key][1] += 1
@@ -208,7 +212,9 @@ def guarded_output(target: str | os.PathLike, *, directory: bool, needed_bytes: 
     """
     target = Path(target)
     check_output_path(target, directory=directory, in_place=in_place)
-    with output_lock(target):
+    if in_place:
+        target.mkdir(parents=True, exist_ok=True)
+    with output_lock(target, inside=in_place):
         remove_stale(Path(stale_in) if stale_in is not None else target.parent,
                      staging_patterns(target.name) if stale is None else stale)
         if needed_bytes:

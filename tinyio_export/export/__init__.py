@@ -27,9 +27,15 @@ from .manifest import ARTIFACTS, FORMATS, INT8_ATE_CHANGE_PCT, INT8_TOLERANCE_FA
 __all__ = ["export_artifacts", "exit_code", "ExportInputError", "FORMATS", "ARTIFACTS", "load_runner"]
 
 
-def _bound(measured: float) -> float:
-    """An int8 tolerance from a measured error: INT8_TOLERANCE_FACTOR times it, 3 significant digits."""
-    return float(f"{max(INT8_TOLERANCE_FACTOR * measured, 1e-6):.3g}")
+# int8's median / p90 bounds: this x the file's own figures at export. Quantiles of a few hundred windows move
+# with the choice of windows (the demo's p90: 0.0327 m/s on the export's 1024 windows, 0.0385 on verify's 256);
+# 2 leaves room for that and stays below the 1.08 swap's 3.3x / 2.4x of the int8 figures (docs/ci.md).
+INT8_SPREAD_FACTOR = 2.0
+
+
+def _bound(measured: float, factor: float = INT8_TOLERANCE_FACTOR) -> float:
+    """An int8 tolerance from a measured error: `factor` times it, 3 significant digits."""
+    return float(f"{max(factor * measured, 1e-6):.3g}")
 
 
 class ExportInputError(ValueError):
@@ -427,20 +433,34 @@ class _Exporter:
         x = np.concatenate(basis)
         with torch.no_grad():
             want = np.concatenate([self.ckpt.model(torch.from_numpy(x[i:i + 256])).numpy() for i in range(0, len(x), 256)])
-        y = load_runner({"name": "int8", **ARTIFACTS["int8"]}, self.staging)(x)
+        run = load_runner({"name": "int8", **ARTIFACTS["int8"]}, self.staging)
+        y = run(x)
         wide = max_diffs(y, want)
         measured = max(check["max_abs_diff"], wide["max_abs_diff"])
-        # the file's own per-window error distribution on the data windows (what verify judges, verify_rules)
+        # the file's own per-window error distribution (what verify judges, verify_rules), on these windows and
+        # on the windows verify picks from the held-out data by default; the larger of each figure
         spread = int8_error_figures(y, want)
+        from ..verify import VerifyInputError, select_windows
+
+        try:
+            xv = select_windows(held_seqs, self.deploy.config.window, 256, 0)[0] if held_seqs else None
+        except VerifyInputError:  # no held-out sequence longer than a window
+            xv = None
+        if xv is not None:
+            with torch.no_grad():
+                want_v = np.concatenate([self.ckpt.model(torch.from_numpy(xv[i:i + 256])).numpy()
+                                         for i in range(0, len(xv), 256)])
+            spread = {k: max(v, int8_error_figures(run(xv), want_v)[k]) for k, v in spread.items()}
         check.update(passed=True, ate_change_pct=report["ate_change_pct"], data_windows=int(len(x)),
                      data_max_abs_diff=wide["max_abs_diff"], data_max_rel_diff=wide["max_rel_diff"],
                      data_error=spread)
-        tolerance = {"max_abs": _bound(measured), "p50_abs": _bound(spread["p50_abs"]),
-                     "p90_abs": _bound(spread["p90_abs"]), "ate_change_pct": INT8_ATE_CHANGE_PCT,
-                     "rule": (f"{INT8_TOLERANCE_FACTOR} x what the export measured on this file: max_abs of the "
-                              f"largest max abs diff (reference inputs and {len(x)} calibration/held-out windows), "
-                              "p50_abs / p90_abs of the median / 90th percentile per-window error on those windows; "
-                              "verify applies them only where tighter than the project's rules")}
+        tolerance = {"max_abs": _bound(measured), "p50_abs": _bound(spread["p50_abs"], INT8_SPREAD_FACTOR),
+                     "p90_abs": _bound(spread["p90_abs"], INT8_SPREAD_FACTOR), "ate_change_pct": INT8_ATE_CHANGE_PCT,
+                     "rule": (f"max_abs = {INT8_TOLERANCE_FACTOR} x the largest max abs diff measured on this file "
+                              f"(reference inputs and {len(x)} calibration/held-out windows); p50_abs / p90_abs = "
+                              f"{INT8_SPREAD_FACTOR} x the larger median / 90th percentile per-window error on those "
+                              "windows and on verify's default held-out windows; verify applies each only where "
+                              "tighter than the project's rules")}
         return {"check": check, "tolerance": tolerance, "opset": report.pop("opset", None), "quantization": report,
                 "_detail": f"{report['activation_type']} {report['calibration_method']}, "
                            f"ATE {report['ate_change_pct']:+.2f} %, {len(report['excluded_nodes'])} in float"}
