@@ -183,6 +183,8 @@ def remove_stale(parent: Path, patterns: Iterable[str]) -> list[Path]:
         return removed
     for pattern in patterns:
         for path in parent.glob(pattern):
+            if path.name.endswith(LOCK_SUFFIX):  # a lock file is never staging: removing a held one breaks the lock
+                continue
             if path.is_dir() and not path.is_symlink():
                 shutil.rmtree(path, ignore_errors=True)
             else:

@@ -89,3 +89,12 @@ def test_the_next_simulate_removes_a_killed_ones_temp_folder(tmp_path, capsys):
     code, _, err = run(capsys, "simulate", "--out", dataset, "--sequences", "2", "--minutes", "0.2", "--force")
     assert code == 0, err
     assert not tmp.exists() and sorted(p.name for p in dataset.iterdir()) == ["seq_000", "seq_001"]
+
+
+def test_stale_removal_never_takes_a_lock_file(tmp_path):
+    from tinyio_export.writes import remove_stale
+
+    (tmp_path / ".out.lock").write_text("{}")
+    (tmp_path / ".out.partial-1").mkdir()
+    removed = remove_stale(tmp_path, [".out.*"])
+    assert [p.name for p in removed] == [".out.partial-1"] and (tmp_path / ".out.lock").is_file()
