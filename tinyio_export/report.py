@@ -105,7 +105,7 @@ def plot_trajectory(path: Path, title: str, ground_truth: np.ndarray, curves: Ma
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -125,7 +125,7 @@ def plot_cdf(path: Path, metric: str, values: Mapping[str, Sequence[float]]) -> 
     ax.legend(fontsize=8)
     ax.set_title(f"CDF of {metric} over held-out sequences")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -143,9 +143,16 @@ def plot_int8_layers(path: Path, layers: Sequence[Mapping[str, Any]], excluded: 
     ax.set_xlabel("SQNR (dB), int8 vs float activations; red: kept in float")
     ax.set_title("int8: per-layer quantization error (worst first)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save_figure(fig, path)
     plt.close(fig)
     return path
+
+
+def _save_figure(fig: Any, path: str | os.PathLike) -> None:
+    """A PNG written atomically (a killed or failing save never leaves a half-written plot)."""
+    from .checkpoint import atomic_write
+
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 
 # ---------------------------------------------------------------------------------------------- writing
