@@ -11,7 +11,7 @@ from tinyio_export.checkpoint import load_checkpoint
 from tinyio_export.cli import main as cli_main
 from tinyio_export.data.simulate import simulate_sequence
 from tinyio_export.data.training_set import find_sources, windows_of
-from tinyio_export.data.waypoints import polyline_targets, yaw_offsets
+from tinyio_export.data.waypoints import floor_offset, polyline_targets, yaw_offsets
 from tinyio_export.nets import TinyIOConfig, build_model
 from tinyio_export.train import TrainSettings, _evaluate_loss, train
 from tinyio_runtime import frames
@@ -58,18 +58,23 @@ def test_polyline_targets_hand_computed():
 
 
 def test_yaw_offset_recovered_and_odd_walk_falls_back(tmp_path):
-    for i in range(3):
-        write_sim_log(tmp_path / "floor" / f"walk{i}.txt.gz", seed=10 + i, map_yaw=np.radians(40.0))
-    sources = find_sources([tmp_path])
-    offsets = yaw_offsets(sources.walks)
-    floor_deg = np.degrees(np.angle(sum(w.forward_offset[1] * np.exp(1j * w.forward_offset[0])
-                                        for w in sources.walks)))
-    assert abs(floor_deg - 40.0) < 12.0, floor_deg  # hand-held: phone top forward, within the hand's sway
-    # a walk that says 120 deg is not trusted on its own: it gets the floor's offset
-    odd = sources.walks[0]
-    odd.forward_offset = (np.radians(120.0), odd.forward_offset[1])
-    assert abs(np.degrees(yaw_offsets(sources.walks)[odd.name]) - 120.0) > 30.0
-    assert set(offsets) == {w.name for w in sources.walks}
+    # seeds 10, 11, 15: the phone in portrait; seed 12: held in landscape, its forward axis ~90 deg off
+    for seed in (10, 11, 12, 15):
+        write_sim_log(tmp_path / "floor" / f"walk{seed}.txt.gz", seed=seed, map_yaw=np.radians(40.0))
+    walks = find_sources([tmp_path]).walks
+    offsets = {name: np.degrees(v) for name, v in yaw_offsets(walks).items()}
+    assert set(offsets) == {w.name for w in walks}
+    floor = np.degrees(floor_offset(np.array([w.forward_offset[0] for w in walks]),
+                                    np.array([w.forward_offset[1] for w in walks])))
+    assert abs(floor - 40.0) < 10.0, floor  # hand-held, phone top forward: within the hand's sway
+    # every walk's labels use an offset near the truth, including a walk held in landscape (~90 deg off)
+    assert all(abs(v - 40.0) < 20.0 for v in offsets.values()), offsets
+    odd = walks[0]
+    odd.forward_offset = (np.radians(130.0), odd.forward_offset[1])
+    floor_now = floor_offset(np.array([w.forward_offset[0] for w in walks]),
+                             np.array([w.forward_offset[1] for w in walks]))
+    assert abs(np.degrees(floor_now) - 40.0) < 10.0
+    assert yaw_offsets(walks)[odd.name] == pytest.approx(floor_now)  # an outlier takes its floor's
 
 
 def test_short_training_on_waypoint_logs_lowers_its_loss(tmp_path):

@@ -105,7 +105,7 @@ def plot_trajectory(path: Path, title: str, ground_truth: np.ndarray, curves: Ma
     ax.set_title(title)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -125,7 +125,7 @@ def plot_cdf(path: Path, metric: str, values: Mapping[str, Sequence[float]]) -> 
     ax.legend(fontsize=8)
     ax.set_title(f"CDF of {metric} over held-out sequences")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -143,9 +143,16 @@ def plot_int8_layers(path: Path, layers: Sequence[Mapping[str, Any]], excluded: 
     ax.set_xlabel("SQNR (dB), int8 vs float activations; red: kept in float")
     ax.set_title("int8: per-layer quantization error (worst first)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    _save_figure(fig, path)
     plt.close(fig)
     return path
+
+
+def _save_figure(fig: Any, path: str | os.PathLike) -> None:
+    """A PNG written atomically (a killed or failing save never leaves a half-written plot)."""
+    from .checkpoint import atomic_write
+
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 
 # ---------------------------------------------------------------------------------------------- writing
@@ -189,6 +196,8 @@ def write_report(report: Mapping[str, Any], out_dir: str | os.PathLike, figures:
     body.append("<h2>Steps</h2>" + _html_table(["step", "seconds"], [[s["name"], f"{s['seconds']:.1f}"] for s in report.get("steps", [])]))
     html_text = (f"<!doctype html><html><head><meta charset='utf-8'><title>TinyIO deploy report</title>"
                  f"<style>{_CSS}</style></head><body>{''.join(body)}</body></html>\n")
-    (out / "report.md").write_text(md_text)
-    (out / "report.html").write_text(html_text)
+    from .writes import atomic_write_text
+
+    atomic_write_text(out / "report.md", md_text)
+    atomic_write_text(out / "report.html", html_text)
     return {"markdown": str(out / "report.md"), "html": str(out / "report.html")}

@@ -10,9 +10,10 @@ orientation sensor's world frame), so three things are TinyIO's own here:
   the waypoint displacement and the phone's mean forward axis (device +y) over that segment: survey walks
   are made with the phone held in front, pointing where the walker goes. A walk's offset is the
   length-weighted circular mean of its segments; walks of one floor map share one offset (the floor's
-  circular mean), and a walk keeps its own only when its segments agree (resultant length >=
-  ``MIN_CONCENTRATION``) and it lies within ``MAX_WALK_DEVIATION_DEG`` of its floor's, which tolerates
-  local magnetic bends without letting one odd walk turn its labels around.
+  :func:`floor_offset`, the value most of its walks agree on), and a walk keeps its own only when its
+  segments agree (resultant length >= ``MIN_CONCENTRATION``) and it lies within ``MAX_WALK_DEVIATION_DEG``
+  of its floor's. That tolerates local magnetic bends, and a walk with the phone held otherwise (landscape)
+  takes the floor's offset instead of turning its labels around.
 * **Targets between waypoints.** The walker is taken to move on the straight line between consecutive
   waypoints at constant speed (how the surveyors walked); a window's target is the displacement of that
   path over the window's span divided by its duration, i.e. the RoNIN target ``(p(t+w) - p(t)) / w`` on the
@@ -89,16 +90,32 @@ def load_walk(path: str | os.PathLike, rate_hz: float = 200.0, group: str | None
                         concentration=conc)
 
 
+def _circular_distance(a: np.ndarray, b: float) -> np.ndarray:
+    return np.abs(np.angle(np.exp(1j * (np.asarray(a) - b))))
+
+
+def floor_offset(offsets: np.ndarray, weights: np.ndarray) -> float:
+    """The offset most walks agree on: the candidate with the most weight within ``MAX_WALK_DEVIATION_DEG``,
+    refined as its inliers' weighted circular mean. A mode, not a mean: a phone held in landscape or a
+    walk under a magnetic bend is an outlier, not a pull on the floor's value."""
+    tol = np.radians(MAX_WALK_DEVIATION_DEG)
+    support = [float(np.sum(weights[_circular_distance(offsets, c) <= tol])) for c in offsets]
+    best = offsets[int(np.argmax(support))]
+    inliers = _circular_distance(offsets, best) <= tol
+    return float(np.angle(np.sum(weights[inliers] * np.exp(1j * offsets[inliers]))))
+
+
 def yaw_offsets(walks: list[WaypointWalk]) -> dict[str, float]:
     """Per walk name, the map-from-orientation-frame yaw (rad) used for its labels (see module docstring)."""
-    by_group: dict[str, complex] = {}
-    for w in walks:
-        by_group[w.group] = by_group.get(w.group, 0j) + w.forward_offset[1] * np.exp(1j * w.forward_offset[0])
+    floors = {}
+    for group in {w.group for w in walks}:
+        members = [w for w in walks if w.group == group and w.forward_offset[1] > 0]
+        floors[group] = floor_offset(np.array([w.forward_offset[0] for w in members]),
+                                     np.array([w.forward_offset[1] for w in members])) if members else 0.0
     out = {}
     for w in walks:
-        floor = float(np.angle(by_group[w.group])) if abs(by_group[w.group]) > 0 else 0.0
-        own = w.forward_offset[0]
-        deviation = abs(np.angle(np.exp(1j * (own - floor))))
+        own, floor = w.forward_offset[0], floors[w.group]
+        deviation = float(_circular_distance(own, floor))
         keep_own = w.concentration >= MIN_CONCENTRATION and np.degrees(deviation) <= MAX_WALK_DEVIATION_DEG
         out[w.name] = own if keep_own else floor
     return out
