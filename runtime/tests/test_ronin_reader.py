@@ -197,12 +197,18 @@ def test_mismatched_lengths(tmp_path, good):
 
 
 def test_nan_values(tmp_path, good):
+    # one NaN: that frame is dropped and counted (the CSV rule); only too few finite frames are refused
     raw, info = good
     raw["synced/acce"] = raw["synced/acce"].copy()
     raw["synced/acce"][4, 1] = np.nan
     write_raw(tmp_path / "s", raw, info)
+    seq = R.load_sequence(tmp_path / "s")
+    assert seq.dropped_nonfinite == 1 and seq.n_frames == 9
+    assert not np.isin(raw["synced/time"][4], seq.ts)
+    raw["synced/acce"][:9] = np.nan
+    write_raw(tmp_path / "s", raw, info)
     msg = load_error(tmp_path / "s")
-    assert "data.hdf5" in msg and "synced/acce" in msg and "non-finite" in msg and "row 4" in msg
+    assert "data.hdf5" in msg and "only 1 of 10 frames" in msg
 
 
 def test_non_increasing_time(tmp_path, good):

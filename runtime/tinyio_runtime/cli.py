@@ -22,6 +22,7 @@ import time
 from typing import List, Optional
 
 
+from . import timebase
 from .io import RecordingError, read_recording, write_trajectory_csv
 from .model import ModelMetadataError
 from .reckoner import DeadReckoner
@@ -116,8 +117,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         return _error("--threads must be >= 1")
     if args.step is not None and args.step < 1:
         return _error("--step must be >= 1")
-    if not args.max_gap > 0:
-        return _error("--max-gap must be > 0")
+    if not args.max_gap > 0 or args.max_gap == float("inf"):
+        return _error("--max-gap must be a finite number > 0")
+    if args.rate is not None and not (args.rate > 0 and args.rate < float("inf")):
+        return _error("--rate must be a finite number > 0")
 
     try:
         rec = read_recording(args.input)
@@ -162,10 +165,13 @@ def main(argv: Optional[List[str]] = None) -> int:
             return _error(f"{args.plot}: cannot draw the plot ({exc})")
 
     duration = rec.duration
+    input_rate = timebase.estimate_rate_hz(rec.t)
+    resampled = not timebase.is_at_rate(rec.t, rk.rate)
     summary = {
         "model": str(args.model), "input": str(args.input), "kind": rec.kind, "out": str(args.out),
         "plot": args.plot, "samples": n, "duration_s": duration, "estimates": int(est.shape[0]),
         "window": rk.window, "step": rk.step, "sample_rate_hz": rk.rate,
+        "input_rate_hz": input_rate, "resampled": resampled, "dropped_nonfinite_by_reader": rec.dropped_nonfinite,
         "origin": origin.tolist(), "metrics": res, "malformed_rows": rec.malformed_rows,
         "stats": st.as_dict(), "elapsed_s": elapsed,
         "realtime_factor": (duration / elapsed) if elapsed > 0 else None,
@@ -173,7 +179,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.json:
         print(json.dumps(summary, allow_nan=True))
         return 0
-    print(f"{rec.kind} input {args.input}: {n} samples, {duration:.1f} s; "
+    rate_note = (f"at {input_rate:.4g} Hz, resampled to the model's {rk.rate:g} Hz" if resampled
+                 else f"at {input_rate:.4g} Hz")
+    print(f"{rec.kind} input {args.input}: {n} samples, {duration:.1f} s {rate_note}; "
           f"model window {rk.window} step {rk.step} @ {rk.rate:g} Hz")
     print(f"wrote {t_est.shape[0]} positions to {args.out}"
           + (f" and the plot to {args.plot}" if args.plot else "")
@@ -188,6 +196,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     input_report = st.summary()
     if rec.malformed_rows:
         input_report += f"; malformed CSV rows skipped: {rec.malformed_rows}"
+    if rec.dropped_nonfinite:
+        input_report += f"; non-finite frames dropped by the reader: {rec.dropped_nonfinite}"
     print(f"input: {input_report}")
     return 0
 

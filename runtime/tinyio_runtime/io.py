@@ -11,7 +11,13 @@ Inputs:
   empty where unknown).  Column order is free, extra columns are ignored.
   Non-numeric or empty fields become NaN (the reckoner then drops and counts
   the sample); rows with a wrong number of fields are skipped and counted in
-  :attr:`Recording.malformed_rows`.
+  :attr:`Recording.malformed_rows`.  UTF-8 with or without a byte-order mark,
+  LF or CRLF; read in blocks, so memory does not grow with the text.
+
+A non-finite value follows one rule in both formats: the sample is dropped and
+counted (by the RoNIN reader for ``.hdf5``, by the reckoner for CSV), and a
+recording is refused only when too little is left.  Timestamps must be seconds;
+milliseconds, microseconds or nanoseconds are recognised and named.
 
 Output: CSV ``t,x,y``.
 """
@@ -19,15 +25,19 @@ Output: CSV ``t,x,y``.
 from __future__ import annotations
 
 import csv
+import itertools
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Iterator, List, Optional, Tuple
 
 import numpy as np
 
+from . import timebase
+
 CSV_COLUMNS = ("t", "gx", "gy", "gz", "ax", "ay", "az", "qw", "qx", "qy", "qz")
 CSV_GT_COLUMNS = ("gt_x", "gt_y")
+CSV_BLOCK_ROWS = 65536  # rows parsed at a time: a few MB of text whatever the file's length
 
 
 class RecordingError(ValueError):
@@ -54,6 +64,7 @@ class Recording:
     gt_t: Optional[np.ndarray] = None
     gt_xy: Optional[np.ndarray] = None
     malformed_rows: int = 0
+    dropped_nonfinite: int = 0  # frames the reader dropped (RoNIN .hdf5); the reckoner counts the CSV's own
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -82,24 +93,32 @@ def read_recording(path) -> Recording:
 
 
 def read_ronin_recording(path) -> Recording:
-    """Read a RoNIN sequence via :func:`tinyio_runtime.ronin.load_sequence`."""
+    """Read a RoNIN sequence via :func:`tinyio_runtime.ronin.load_sequence`.
+
+    IMU-only sequences (no ``pose`` group) are read too: no ground truth, identity rotor. Frames with a
+    non-finite value are dropped by the reader and counted in :attr:`Recording.dropped_nonfinite`.
+    """
     from . import ronin
 
     try:
-        seq = ronin.load_sequence(path)
+        seq = ronin.load_sequence(path, require_gt=False)
     except ronin.SequenceFormatError as exc:
         raise RecordingError(str(exc).splitlines()[0]) from None
     except ImportError as exc:
         raise RecordingError(str(exc).splitlines()[0]) from None
     except OSError as exc:
         raise RecordingError(f"{path}: {exc}") from None
-    return Recording(
+    rec = Recording(
         name=seq.name, path=Path(seq.path), kind="ronin",
         t=np.asarray(seq.ts, np.float64), gyro=np.asarray(seq.gyro, np.float64),
         accel=np.asarray(seq.accel, np.float64), game_rv=np.asarray(seq.game_rv, np.float64),
-        rotor=np.asarray(seq.init_rotor, np.float64),
-        gt_t=np.asarray(seq.ts, np.float64), gt_xy=np.asarray(seq.gt_pos, np.float64)[:, :2].copy(),
+        rotor=np.asarray(seq.init_rotor, np.float64) if seq.has_gt else None,
+        dropped_nonfinite=seq.dropped_nonfinite,
     )
+    if seq.has_gt:
+        rec.gt_t = np.asarray(seq.ts, np.float64)
+        rec.gt_xy = np.asarray(seq.gt_pos, np.float64)[:, :2].copy()
+    return rec
 
 
 def _parse_float(s: str) -> float:
@@ -109,71 +128,103 @@ def _parse_float(s: str) -> float:
         return float("nan")
 
 
-def read_csv_recording(path) -> Recording:
-    """Read the CSV format described in the module docstring."""
+def _parse_block(lines: List[str], ncol: int, cols: List[int]) -> Tuple[np.ndarray, int]:
+    """The selected columns of a block of CSV body lines ``(rows, len(cols))`` and the malformed-row count.
+
+    A clean numeric block goes through numpy's parser; a block with a bad field or row goes field by
+    field (non-numeric or empty fields become NaN, rows with a wrong field count are skipped).
+    """
+    try:
+        data = np.loadtxt(lines, delimiter=",", ndmin=2, dtype=np.float64)
+        if data.shape[1] == ncol:
+            return data[:, cols], 0
+    except ValueError:
+        pass
+    rows, malformed = [], 0
+    for rec in csv.reader(lines):
+        if not rec or (len(rec) == 1 and not rec[0].strip()):
+            continue
+        if len(rec) != ncol:
+            malformed += 1
+            continue
+        rows.append([_parse_float(rec[i]) for i in cols])
+    return np.array(rows, np.float64).reshape(-1, len(cols)), malformed
+
+
+def iter_csv_blocks(path, block_rows: int = CSV_BLOCK_ROWS) -> Iterator[Tuple[Tuple[str, ...], np.ndarray, int]]:
+    """Stream a recording CSV: yields ``(columns, block, malformed)`` per ``block_rows`` body lines.
+
+    ``columns`` are the names of ``block``'s columns (:data:`CSV_COLUMNS`, then :data:`CSV_GT_COLUMNS` when
+    the header has both); memory stays at one block whatever the file's length. The file is read as UTF-8
+    with or without a byte-order mark; CRLF and LF line ends alike. Raises :class:`RecordingError`.
+    """
     p = Path(path)
     try:
-        f = open(p, newline="", encoding="utf-8")
+        f = open(p, newline="", encoding="utf-8-sig")
     except OSError as exc:
         raise RecordingError(f"{p}: cannot open ({exc.strerror or exc})") from None
     with f:
         try:
             header_line = f.readline()
+            header = [h.strip().lstrip("#").strip() for h in next(csv.reader([header_line]), [])]
+            missing = [c for c in CSV_COLUMNS if c not in header]
+            if missing:
+                raise RecordingError(
+                    f"{p}: CSV header must contain {','.join(CSV_COLUMNS)} (missing {','.join(missing)})")
+            names = CSV_COLUMNS + (CSV_GT_COLUMNS if all(c in header for c in CSV_GT_COLUMNS) else ())
+            cols = [header.index(c) for c in names]
+            while True:
+                lines = list(itertools.islice(f, block_rows))
+                if not lines:
+                    return
+                lines = [ln for ln in lines if ln.strip()]
+                if lines:
+                    block, malformed = _parse_block(lines, len(header), cols)
+                    yield names, block, malformed
         except UnicodeDecodeError:
-            raise RecordingError(f"{p}: not a text CSV file") from None
-        header = [h.strip().lstrip("#").strip() for h in next(csv.reader([header_line]), [])]
-        missing = [c for c in CSV_COLUMNS if c not in header]
-        if missing:
-            raise RecordingError(
-                f"{p}: CSV header must contain {','.join(CSV_COLUMNS)} (missing {','.join(missing)})")
-        ncol = len(header)
-        cols = [header.index(c) for c in CSV_COLUMNS]
-        has_gt = all(c in header for c in CSV_GT_COLUMNS)
-        if has_gt:
-            cols += [header.index(c) for c in CSV_GT_COLUMNS]
-        malformed = 0
-        try:
-            body = f.read()
-        except UnicodeDecodeError:
-            raise RecordingError(f"{p}: not a text CSV file") from None
-    data = None
-    try:  # fast path: a clean numeric file
-        lines = body.splitlines()
-        if lines:
-            data = np.loadtxt(lines, delimiter=",", ndmin=2, dtype=np.float64)
-            if data.shape[1] != ncol:
-                data = None
-        else:
-            data = np.zeros((0, ncol))
-    except ValueError:
-        data = None
-    if data is None:  # slow path: tolerate bad fields and rows
-        rows = []
-        for rec in csv.reader(body.splitlines()):
-            if not rec or (len(rec) == 1 and not rec[0].strip()):
-                continue
-            if len(rec) != ncol:
-                malformed += 1
-                continue
-            rows.append([_parse_float(rec[i]) for i in cols])
-        sel = np.array(rows, np.float64).reshape(-1, len(cols))
-    else:
-        sel = data[:, cols]
-    if sel.shape[0] == 0:
+            raise RecordingError(f"{p}: not a UTF-8 text CSV file") from None
+        except csv.Error as exc:
+            raise RecordingError(f"{p}: not a readable CSV file ({exc})") from None
+
+
+def _concat_field(blocks: List[np.ndarray], lo: int, hi: int) -> np.ndarray:
+    out = np.empty((sum(b.shape[0] for b in blocks), hi - lo))
+    row = 0
+    for b in blocks:
+        out[row:row + b.shape[0]] = b[:, lo:hi]
+        row += b.shape[0]
+    return out
+
+
+def read_csv_recording(path) -> Recording:
+    """Read the CSV format described in the module docstring, block by block (:func:`iter_csv_blocks`).
+
+    Peak memory is the recording's own arrays plus one block, not a copy of the text. Timestamps that are
+    not seconds (milliseconds, microseconds, nanoseconds) are refused naming the unit they look like.
+    """
+    p = Path(path)
+    blocks, malformed, names = [], 0, CSV_COLUMNS
+    for names, block, bad in iter_csv_blocks(p):
+        blocks.append(block)
+        malformed += bad
+    if not blocks or sum(b.shape[0] for b in blocks) == 0:
         raise RecordingError(f"{p}: no data rows")
-    rec = Recording(
-        name=p.stem, path=p, kind="csv",
-        t=sel[:, 0].copy(), gyro=sel[:, 1:4].copy(), accel=sel[:, 4:7].copy(), game_rv=sel[:, 7:11].copy(),
-        malformed_rows=malformed,
-    )
-    if has_gt:
-        gt = sel[:, 11:13]
-        ok = np.isfinite(gt).all(axis=1) & np.isfinite(sel[:, 0])
+    t = _concat_field(blocks, 0, 1)[:, 0]
+    problem = timebase.time_unit_problem(t)
+    if problem:
+        raise RecordingError(f"{p}: column t: {problem}")
+    gyro, accel, game_rv = (_concat_field(blocks, lo, hi) for lo, hi in ((1, 4), (4, 7), (7, 11)))
+    gt = _concat_field(blocks, 11, 13) if len(names) > len(CSV_COLUMNS) else None
+    del blocks
+    rec = Recording(name=p.stem, path=p, kind="csv", t=t, gyro=gyro, accel=accel, game_rv=game_rv,
+                    malformed_rows=malformed)
+    if gt is not None:
+        ok = np.isfinite(gt).all(axis=1) & np.isfinite(t)
         if np.count_nonzero(ok) >= 2:
-            gt_t = sel[ok, 0]
+            gt_t = t[ok]
             order = np.argsort(gt_t, kind="stable")
             rec.gt_t = gt_t[order]
-            rec.gt_xy = gt[ok][order].copy()
+            rec.gt_xy = gt[ok][order]
     return rec
 
 

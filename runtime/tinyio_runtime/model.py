@@ -29,6 +29,13 @@ META_RATE = "tinyio.sample_rate_hz"
 META_CHANNELS = "tinyio.channels"
 META_FRAME = "tinyio.frame"
 
+# Bounds on what metadata (or the caller) may claim, checked before anything is allocated. The reckoner keeps
+# up to 32 windows of 6 float32 channels (its batch) plus a ring; at MAX_WINDOW that is 50 MB. Inertial
+# odometry windows are 1-4 s (200-800 samples at 200 Hz): 65536 samples is 5.5 minutes at 200 Hz, far past
+# any, while window=3e6 would take gigabytes before the first sample.
+MAX_WINDOW = 65536
+MAX_RATE_HZ = 20000.0  # no phone IMU delivers more (they top out near 6.4 kHz)
+
 
 class ModelMetadataError(ValueError):
     """The model lacks (or has inconsistent) metadata needed to run it."""
@@ -105,6 +112,16 @@ def _parse_json(s: Optional[str]):
         return None
 
 
+def _integer(value) -> int:
+    """An integer from metadata text or an argument: "200", "200.0" and "3e6" alike; ValueError otherwise."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        return int(value)
+    number = float(value)
+    if not np.isfinite(number) or number != int(number):
+        raise ValueError(f"{value!r} is not an integer")
+    return int(number)
+
+
 def read_model_info(
     session: ort.InferenceSession,
     *,
@@ -137,7 +154,10 @@ def read_model_info(
 
     def _num(key, value, conv):
         if value is not None:
-            return conv(value)
+            try:
+                return conv(value)
+            except (TypeError, ValueError):
+                raise ModelMetadataError(f"{key.split('.')[-1]}={value!r} is not a number") from None
         if key in meta:
             try:
                 return conv(meta[key])
@@ -145,10 +165,10 @@ def read_model_info(
                 raise ModelMetadataError(f"metadata {key}={meta[key]!r} is not a number") from None
         return None
 
-    w = _num(META_WINDOW, window, int)
+    w = _num(META_WINDOW, window, _integer)
     if w is None:
         w = shape_window
-    st = _num(META_STEP, step, int)
+    st = _num(META_STEP, step, _integer)
     rate = _num(META_RATE, sample_rate_hz, float)
     missing = [name for name, v in (("window", w), ("step", st), ("sample_rate_hz", rate)) if v is None]
     if missing:
@@ -156,8 +176,15 @@ def read_model_info(
             "model has no TinyIO metadata for " + ", ".join(missing)
             + " (keys tinyio.window / tinyio.step / tinyio.sample_rate_hz); "
             "pass them explicitly, e.g. DeadReckoner(model, window=200, step=10, sample_rate_hz=200)")
-    if w < 2 or st < 1 or not (rate > 0 and np.isfinite(rate)):
-        raise ModelMetadataError(f"invalid window/step/rate: window={w} step={st} sample_rate_hz={rate}")
+    if not 2 <= w <= MAX_WINDOW:
+        raise ModelMetadataError(
+            f"window={w} is out of bounds [2, {MAX_WINDOW}] samples (the reckoner allocates a batch of windows; "
+            f"{MAX_WINDOW} samples is 5.5 min at 200 Hz, inertial odometry uses 1-4 s)")
+    if not 1 <= st <= w:
+        raise ModelMetadataError(
+            f"step={st} must be in [1, window={w}] (a step longer than the window skips samples unseen)")
+    if not (rate > 0 and np.isfinite(rate) and rate <= MAX_RATE_HZ):
+        raise ModelMetadataError(f"sample_rate_hz={rate} must be in (0, {MAX_RATE_HZ:g}]")
     if shape_window is not None and shape_window != w:
         raise ModelMetadataError(f"window={w} but the model input has a fixed time dimension of {shape_window}")
 

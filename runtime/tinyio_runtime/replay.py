@@ -11,7 +11,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import metrics
+from . import metrics, timebase
 from .io import Recording
 from .reckoner import DeadReckoner, ReckonerStats
 
@@ -36,11 +36,8 @@ class ReplayResult:
 
 
 def frames_per_minute(gt_t: np.ndarray) -> int:
-    """Ground-truth frames in one minute, from the mean rate (RoNIN: 12000 at 200 Hz)."""
-    span = float(gt_t[-1] - gt_t[0])
-    if not span > 0:
-        return 12000
-    return max(int(round(60.0 * (gt_t.shape[0] - 1) / span)), 1)
+    """Ground-truth frames in one minute at the ground truth's measured rate (RoNIN: 12000 at 200 Hz)."""
+    return timebase.frames_per_minute(gt_t)
 
 
 def score(t_est, pos, gt_t, gt_xy, frames_per_min: Optional[int] = None) -> Optional[dict]:
@@ -86,7 +83,7 @@ def replay(reckoner: DeadReckoner, rec: Recording, *, chunk_seconds: float = 5.0
     if rec.has_gt:
         origin = metrics.interpolate_positions(rec.gt_t, rec.gt_xy, t_est[:1])[0]
         pos = pos + origin
-        # RTE over one minute of ground-truth frames: RoNIN's 12000 for RoNIN sequences, else from the gt rate
-        result_metrics = score(t_est, pos, rec.gt_t, rec.gt_xy, 12000 if rec.kind == "ronin" else None)
+        # RTE over one minute of ground-truth frames at their measured rate (RoNIN's 12000 at 200 Hz)
+        result_metrics = score(t_est, pos, rec.gt_t, rec.gt_xy)
     return ReplayResult(t_est=t_est, pos=pos, elapsed_s=elapsed, duration_s=rec.duration, stats=reckoner.stats,
                         origin=origin, metrics=result_metrics)

@@ -1,0 +1,81 @@
+"""Fault class: the CSV reader knows its input (encoding, line ends, time unit) and streams it in blocks."""
+import resource
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tinyio_runtime import io as rio
+from tinyio_runtime.io import RecordingError, read_csv_recording, write_recording_csv
+
+from conftest import walk
+
+
+@pytest.fixture
+def csv_file(tmp_path):
+    t, g, a, q, _, pos = walk(4.0)
+    return write_recording_csv(tmp_path / "r.csv", t, g, a, q, gt_xy=pos[:, :2]), t
+
+
+@pytest.mark.parametrize("bom, eol", [(True, b"\n"), (False, b"\r\n"), (True, b"\r\n")])
+def test_bom_and_crlf_read_like_plain(csv_file, tmp_path, bom, eol):
+    path, t = csv_file
+    plain = read_csv_recording(path)
+    data = path.read_bytes().replace(b"\n", eol)
+    odd = tmp_path / "odd.csv"
+    odd.write_bytes((b"\xef\xbb\xbf" if bom else b"") + data)
+    rec = read_csv_recording(odd)
+    assert np.array_equal(rec.t, plain.t) and np.array_equal(rec.game_rv, plain.game_rv)
+    assert np.array_equal(rec.gt_xy, plain.gt_xy) and rec.malformed_rows == 0
+
+
+def test_millisecond_timestamps_are_named(tmp_path):
+    t, g, a, q, _, _ = walk(4.0)
+    path = write_recording_csv(tmp_path / "ms.csv", t * 1000, g, a, q)
+    with pytest.raises(RecordingError, match=r"look like milliseconds .*200 Hz in milliseconds"):
+        read_csv_recording(path)
+
+
+def test_blocks_give_the_same_recording(csv_file, monkeypatch):
+    path, _ = csv_file
+    whole = read_csv_recording(path)
+    lines = path.read_text().splitlines(keepends=True)
+    lines[100] = "1.0,oops,2\n"  # a malformed row in one block, a bad field in another
+    lines[500] = lines[500].replace(",", ",x", 1)
+    path.write_text("".join(lines))
+    monkeypatch.setattr(rio, "CSV_BLOCK_ROWS", 37)
+    small = rio.read_csv_recording(path)
+    monkeypatch.setattr(rio, "CSV_BLOCK_ROWS", 1 << 20)
+    big = rio.read_csv_recording(path)
+    assert small.malformed_rows == big.malformed_rows == 1 and len(small) == len(whole) - 1
+    for name in ("t", "gyro", "accel", "game_rv", "gt_t", "gt_xy"):
+        assert np.array_equal(getattr(small, name), getattr(big, name), equal_nan=True)
+    assert np.isnan(small.gyro[498, 0]) and not np.isnan(whole.gyro[498, 0])
+
+
+CHILD = """
+import resource, sys
+from tinyio_runtime.io import read_csv_recording
+import os
+before = int(open('/proc/self/statm').read().split()[1]) * os.sysconf('SC_PAGE_SIZE') // 1024  # RSS now, kB
+rec = read_csv_recording(sys.argv[1])
+after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print((after - before) * 1024, sum(a.nbytes for a in (rec.t, rec.gyro, rec.accel, rec.game_rv, rec.gt_t, rec.gt_xy)))
+"""
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="ru_maxrss in kB is Linux's")
+def test_reading_memory_is_about_the_arrays_not_the_text(tmp_path):
+    # 300k rows (34 MB of CSV): the whole-file reader grew RSS by 6.6x the arrays it returned, this one by 2.1x
+    rng = np.random.default_rng(0)
+    rows = 300_000
+    block = rng.normal(size=(rows, 13))
+    block[:, 0] = np.arange(rows) / 200.0
+    path = tmp_path / "big.csv"
+    np.savetxt(path, block, delimiter=",", fmt="%.9g", header="t,gx,gy,gz,ax,ay,az,qw,qx,qy,qz,gt_x,gt_y",
+               comments="")
+    del block
+    out = subprocess.run([sys.executable, "-c", CHILD, str(path)], check=True, capture_output=True, text=True)
+    grown, arrays = (int(v) for v in out.stdout.split())
+    assert grown < 3.0 * arrays, f"reading took {grown / 1e6:.0f} MB for {arrays / 1e6:.0f} MB of arrays"

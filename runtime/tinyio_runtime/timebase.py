@@ -1,0 +1,93 @@
+"""What the timestamps of a recording say: its sample rate and whether they are in seconds.
+
+Every reader and every command takes the rate from the timestamps rather than assuming the model's
+200 Hz: a 100 Hz recording read as 200 Hz feeds 2-second windows to a 1-second model. Timestamps in
+milliseconds (Android's ``SensorEvent`` log, most phone apps), microseconds or nanoseconds give an
+implausible rate in seconds; they are named, not silently misread.
+
+Only numpy.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import numpy as np
+
+DEFAULT_RATE_HZ = 200.0  # the rate TinyIO and RoNIN's models are trained at
+RATE_TOLERANCE = 0.02  # a recording within 2 % of the model's rate is taken frame for frame (as RoNIN does)
+# IMU rates phones and IMU loggers deliver; outside this range the timestamps are not in seconds
+MIN_PLAUSIBLE_RATE_HZ = 1.0
+MAX_PLAUSIBLE_RATE_HZ = 20000.0
+_SMALLER_UNITS = (("milliseconds", 1e-3), ("microseconds", 1e-6), ("nanoseconds", 1e-9))
+
+
+def median_step(t) -> float:
+    """Median of the positive steps between finite timestamps (NaN when there are none)."""
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    t = t[np.isfinite(t)]
+    if t.shape[0] < 2:
+        return float("nan")
+    dt = np.diff(t)
+    dt = dt[dt > 0]
+    return float(np.median(dt)) if dt.size else float("nan")
+
+
+def estimate_rate_hz(t) -> float:
+    """Sample rate in Hz from the median step of timestamps in seconds (NaN when it cannot be told)."""
+    step = median_step(t)
+    return 1.0 / step if step > 0 else float("nan")
+
+
+def mean_rate_hz(t) -> float:
+    """Sample rate from the span: (N - 1) / (t_last - t_first) over the finite timestamps."""
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    t = t[np.isfinite(t)]
+    if t.shape[0] < 2 or not t[-1] > t[0]:
+        return float("nan")
+    return float((t.shape[0] - 1) / (t[-1] - t[0]))
+
+
+def time_unit_problem(t) -> Optional[str]:
+    """None when ``t`` looks like seconds at an IMU rate; else why not, naming the unit it looks like.
+
+    E.g. ``"timestamps look like milliseconds (median step 5: 200 Hz in milliseconds, 0.2 Hz in seconds)"``.
+    """
+    step = median_step(t)
+    if not step > 0:
+        return None  # too few samples to tell; the caller's length checks speak
+    rate = 1.0 / step
+    if MIN_PLAUSIBLE_RATE_HZ <= rate <= MAX_PLAUSIBLE_RATE_HZ:
+        return None
+    if rate < MIN_PLAUSIBLE_RATE_HZ:
+        for unit, scale in _SMALLER_UNITS:
+            in_unit = 1.0 / (step * scale)
+            if MIN_PLAUSIBLE_RATE_HZ <= in_unit <= MAX_PLAUSIBLE_RATE_HZ:
+                return (f"timestamps look like {unit} (median step {step:.6g}: {in_unit:.4g} Hz in {unit}, "
+                        f"{rate:.3g} Hz in seconds); give them in seconds")
+    return (f"the timestamps give an implausible sample rate of {rate:.3g} Hz (median step {step:.3g}); "
+            f"expected seconds at {MIN_PLAUSIBLE_RATE_HZ:g}-{MAX_PLAUSIBLE_RATE_HZ:g} Hz")
+
+
+def is_at_rate(t, rate_hz: float, tolerance: float = RATE_TOLERANCE) -> bool:
+    """True when both the median and the mean rate of ``t`` are within ``tolerance`` of ``rate_hz``.
+
+    Both, so that neither a few long gaps (mean) nor a jittered clock whose median step is off (median)
+    passes a recording at another rate for one at the model's.
+    """
+    rates = (estimate_rate_hz(t), mean_rate_hz(t))
+    return all(np.isfinite(r) and abs(r / float(rate_hz) - 1.0) <= tolerance for r in rates)
+
+
+def frames_per_minute(t, default: int = 12000) -> int:
+    """Frames in one minute at the rate of ``t`` (RTE's window); RoNIN's 12000 for 200 Hz data.
+
+    Within :data:`RATE_TOLERANCE` of 200 Hz the result is exactly RoNIN's ``pred_per_min = 200 * 60``, so
+    RoNIN-layout data scores as in RoNIN's tables; otherwise one minute at the mean rate.
+    """
+    if is_at_rate(t, DEFAULT_RATE_HZ):
+        return int(round(60 * DEFAULT_RATE_HZ))
+    rate = mean_rate_hz(t)
+    if not np.isfinite(rate):
+        return int(default)
+    return max(int(round(60.0 * rate)), 1)
