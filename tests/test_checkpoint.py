@@ -112,7 +112,7 @@ def test_truncated_and_non_checkpoint_files(tmp_path):
     (tmp_path / "text.pt").write_text("hello, not a checkpoint")
     torch.save([1, 2, 3], tmp_path / "list.pt")
     torch.save({"weights": {"a": 1}}, tmp_path / "nodict.pt")
-    for name, pattern in [("trunc.pt", "truncated or corrupt"), ("text.pt", "not a readable checkpoint"),
+    for name, pattern in [("trunc.pt", "truncated or corrupt"), ("text.pt", "not a checkpoint \\(neither"),
                           ("list.pt", "not a checkpoint"), ("nodict.pt", "no state_dict found"),
                           ("missing.pt", "no such checkpoint file")]:
         with pytest.raises(CheckpointError, match=pattern):

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -24,9 +26,91 @@ class UsageError(Exception):
     """Bad input from the user: reported in one line, exit code 2."""
 
 
-# Errors that mean "this input cannot be used": one line, exit 2, never a traceback.
+# Errors that mean "this input cannot be used": one line, exit 2, never a traceback. OSError covers an
+# unwritable or read-only --out, a directory given for a file (--junit DIR, --out DIR), a full disk.
 _UNUSABLE: tuple[type[BaseException], ...] = (
-    CheckpointError, BudgetError, ExportInputError, VerifyInputError, UsageError, FileNotFoundError, FileExistsError)
+    CheckpointError, BudgetError, ExportInputError, VerifyInputError, UsageError, OSError)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (`prog: error: ...`, exit 2), like every other refusal."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_UNUSABLE, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def int_at_least(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer in [low, high] (high: no bound when None)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(
+                f"must be >= {low}" + (f" and <= {high}" if high is not None else "") + f", got {value}")
+        return value
+    return parse
+
+
+def finite_float(low: float, high: float | None = None, *, inclusive_low: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number above `low` (or at least it, inclusive_low) and at most `high`."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        above = value >= low if inclusive_low else value > low
+        if not math.isfinite(value) or not above or (high is not None and value > high):
+            bound = (">= " if inclusive_low else "> ") + f"{low:g}" + (f" and <= {high:g}" if high is not None else "")
+            raise argparse.ArgumentTypeError(f"must be a finite number {bound}, got {text}")
+        return value
+    return parse
+
+
+def _writable(existing: Path, flag: str, out: Path) -> None:
+    try:  # a real write, not os.access: a read-only mount refuses root too, and root passes every access check
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{flag} {out}: cannot write in {existing} ({exc.strerror or exc})") from None
+
+
+def _nearest_existing(path: Path) -> Path:
+    return next(p for p in (path, *path.parents) if p.exists())
+
+
+def output_file(path: str | Path, flag: str, *, parent_made: bool = False) -> Path:
+    """`path` as a file to write, checked before any work is done (UsageError): not a directory, its folder
+    there (unless the command makes it: `parent_made`) and writable."""
+    out = Path(path)
+    if out.is_dir():
+        raise UsageError(f"{flag} {out} is a directory; give a file path")
+    if not parent_made and not out.parent.is_dir():
+        raise UsageError(f"{flag} {out}: folder {out.parent} does not exist")
+    existing = _nearest_existing(out.absolute().parent)
+    if not existing.is_dir():
+        raise UsageError(f"{flag} {out}: {existing} is not a folder")
+    _writable(existing, flag, out)
+    return out
+
+
+def output_folder(path: str | Path, flag: str) -> Path:
+    """`path` as a folder to write into, checked before any work is done: not a file, and writable."""
+    out = Path(path)
+    existing = _nearest_existing(out.absolute())
+    if not existing.is_dir():
+        raise UsageError(f"{flag} {out}: {existing} is a file, not a folder")
+    _writable(existing, flag, out)
+    return out
+
+
+def _add_window_argument(p: argparse.ArgumentParser) -> None:
+    from .nets.config import MAX_WINDOW
+
+    p.add_argument("--window", type=int_at_least(2, MAX_WINDOW), metavar="N",
+                   help="window length of a checkpoint without our config (default: RoNIN's config.json beside "
+                        "it or above checkpoints/, else inferred from the head; ambiguous is refused)")
 
 
 def _dump_json(obj: Any) -> None:
@@ -49,7 +133,7 @@ def _cmd_profile(args: argparse.Namespace) -> int:
         else:
             print(format_onnx_profile_report(report))
         return EXIT_OK if report["within_budget"] else EXIT_CHECK_FAILED
-    report = profile_report(args.checkpoint, arch=args.arch, budget_path=args.budget)
+    report = profile_report(args.checkpoint, arch=args.arch, budget_path=args.budget, window=args.window)
     if args.json:
         _dump_json(report)
     else:
@@ -63,8 +147,8 @@ def _cmd_fuse(args: argparse.Namespace) -> int:
     from .profile import count_params
     from .reparam import reparameterize
 
-    ckpt = load_checkpoint(args.checkpoint)
-    out = Path(args.out)
+    out = output_file(args.out, "--out", parent_made=True)
+    ckpt = load_checkpoint(args.checkpoint, window=args.window)
     if out.exists() and not args.force:
         raise UsageError(f"{out} exists; pass --force to overwrite it")
     deploy = ckpt.model if ckpt.form == "deploy" else reparameterize(ckpt.model)
@@ -81,9 +165,13 @@ def _cmd_fuse(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------- simulate
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .console import Progress
-    from .data.simulate import simulate_dataset
+    from .data.simulate import check_simulation_size, simulate_dataset
 
-    out = Path(args.out)
+    try:
+        check_simulation_size(args.minutes, args.sequences)
+    except ValueError as exc:
+        raise UsageError(f"--{str(exc)}") from None
+    out = output_folder(args.out, "--out")
     if out.exists() and any(out.iterdir()) and not args.force:
         raise UsageError(f"{out} is not empty; pass --force to add to or replace its sequences")
     bar = Progress(args.sequences, "simulating")
@@ -99,28 +187,49 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 # ------------------------------------------------------------------------------------------- train
-def _load_windows(path: str, window: int, step: int):
-    from tinyio_runtime.ronin import SequenceFormatError
+def _load_training_sequences(path: str) -> list:
+    """The sequences of a training folder at the model's 200 Hz (resampled where they are not, said so); IMU-only
+    sequences are left out with a note (they have no targets)."""
+    from tinyio_runtime.ronin import SequenceFormatError, conform_rate, list_sequences, load_sequence
 
-    from .data.windows import load_window_set
+    from .console import info
 
     try:
-        return load_window_set(path, window, step)
+        paths = list_sequences(path)
+        if not paths:
+            raise UsageError(f"{path}: no RoNIN sequence folders (with data.hdf5) found")
+        sequences = []
+        for folder in paths:
+            seq = load_sequence(folder, require_gt=False)
+            if not seq.has_gt:
+                info(f"{seq.name}: left out of training: an IMU-only sequence (no pose group, no targets)")
+                continue
+            seq = conform_rate(seq)
+            if seq.resampled_from_hz is not None:
+                info(f"{seq.name}: recorded at {seq.resampled_from_hz:.4g} Hz, resampled to 200 Hz")
+            sequences.append(seq)
     except SequenceFormatError as exc:
         raise UsageError(str(exc)) from None
+    if not sequences:
+        raise UsageError(f"{path}: no sequence with ground truth to train on")
+    return sequences
+
+
+def _load_windows(path: str, window: int, step: int):
+    from .data.windows import window_set
+
+    return window_set(_load_training_sequences(path), window, step)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from .data.windows import window_set
     from .train import TrainSettings, train
 
-    data = _load_windows(args.data, 200, args.step)
+    out = output_file(args.out, "--out", parent_made=True)
+    seqs = _load_training_sequences(args.data)
     if args.val_data:
-        train_set, val_set = data, _load_windows(args.val_data, 200, args.step)
+        train_set, val_set = window_set(seqs, 200, args.step), _load_windows(args.val_data, 200, args.step)
     else:  # hold out the last tenth of the sequences (at least one) for validation
-        from tinyio_runtime.ronin import load_sequences
-
-        seqs = load_sequences(args.data)
         if len(seqs) < 2:
             raise UsageError("need --val-data, or at least two sequences in --data to hold one out")
         n_val = max(1, len(seqs) // 10)
@@ -128,7 +237,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
     settings = TrainSettings(arch=args.arch, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
                              seed=args.seed, threads=args.threads, plateau_patience=args.patience,
                              max_batches_per_epoch=args.max_batches)
-    out = Path(args.out)
     if out.exists() and not (args.force or args.resume):
         raise UsageError(f"{out} exists; pass --force to overwrite it (or --resume to continue its run)")
     try:
@@ -147,26 +255,32 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------- evaluate
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from tinyio_runtime.ronin import SequenceFormatError, load_sequences
-
-    from .console import table
+    from .console import info, table
     from .data.bundled import bundled_sequences_dir
-    from .evaluate import evaluate_sequences, predictor_for
+    from .evaluate import EvaluateInputError, evaluate_sequences, load_evaluation_sequences, predictor_for
 
     data = args.data or bundled_sequences_dir("heldout")
     try:
-        sequences = load_sequences(data)
-    except SequenceFormatError as exc:
-        raise UsageError(str(exc)) from None
-    if args.baseline:
-        if args.model:
-            raise UsageError("give a model or --baseline, not both")
-        from .evaluate import zero_velocity
+        if args.baseline:
+            if args.model:
+                raise UsageError("give a model or --baseline, not both")
+            from .evaluate import zero_velocity
 
-        predict, source = zero_velocity, "zero-velocity baseline"
-    else:
-        predict, source = predictor_for(args.model, threads=args.threads)
-    result = {"model": source, "data": str(data), **evaluate_sequences(predict, sequences, step=args.step)}
+            predict, source, window, rate = zero_velocity, "zero-velocity baseline", 200, 200.0
+        else:
+            predict, source, window, rate = predictor_for(args.model, threads=args.threads, step=args.step,
+                                                            window=args.window)
+        sequences, skipped = load_evaluation_sequences(data, window, args.step, rate)
+        if not sequences:
+            reasons = "; ".join(f"{s['sequence']}: {s['reason']}" for s in skipped)
+            raise UsageError(f"{data}: no sequence can be evaluated ({reasons})")
+        result = {"model": source, "data": str(data), "window": window, "sample_rate_hz": rate,
+                  **evaluate_sequences(predict, sequences, window, step=args.step, rate_hz=rate), "skipped": skipped}
+    except EvaluateInputError as exc:
+        raise UsageError(str(exc)) from None
+    for seq in sequences:
+        if seq.resampled_from_hz is not None:
+            info(f"{seq.name}: recorded at {seq.resampled_from_hz:.4g} Hz, resampled to the model's {rate:g} Hz")
     if args.json:
         _dump_json(result)
     else:
@@ -174,9 +288,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                 for r in result["sequences"]]
         m = result["mean"]
         rows.append(["mean", "", f"{m['ate']:.3f}", f"{m['rte']:.3f}", f"{m['pde']:.4f}"])
-        print(f"{source} on {data} (RoNIN trajectory reconstruction, metres)\n")
+        print(f"{source} on {data} (RoNIN trajectory reconstruction, metres; frames at {rate:g} Hz)\n")
         print(table(["sequence", "frames", "ATE", "RTE", "PDE"], rows))
-    return EXIT_OK
+        for s in skipped:
+            print(f"skipped {s['sequence']}: {s['reason']}")
+    return EXIT_CHECK_FAILED if skipped else EXIT_OK
 
 
 # ------------------------------------------------------------------------------------------ deploy
@@ -186,7 +302,7 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
 
     formats = [f for part in args.formats for f in part.split(",") if f] if args.formats else None
     result = deploy(args.checkpoint, args.out, data=args.data, calib=args.calib, formats=formats, force=args.force,
-                    replay_seconds=args.replay_seconds, check_seconds=args.check_seconds)
+                    replay_seconds=args.replay_seconds, check_seconds=args.check_seconds, window=args.window)
     if args.json:
         _dump_json({k: v for k, v in result.items()})
     else:
@@ -203,7 +319,7 @@ def _cmd_deploy(args: argparse.Namespace) -> int:
 
 # --------------------------------------------------------------------------------------- the parser
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="tinyio-export",
         description="Export a trained TinyIO inertial-odometry network to phones, verify it, profile it.",
         epilog="Exit codes: 0 ok, 1 a check failed, 2 unusable input.",
@@ -218,6 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arch", choices=["tinyio", "r-resnet"], help="profile the paper's layout (random weights) instead of a checkpoint")
     p.add_argument("--budget", help="budget TOML (default: models/<arch>/budget.toml)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    _add_window_argument(p)
     p.set_defaults(func=_cmd_profile)
 
     p = sub.add_parser("fuse", help="write the deploy (fused, BatchNorm-free) checkpoint",
@@ -226,15 +343,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output checkpoint path (e.g. deploy.pt)")
     p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
     p.add_argument("--json", action="store_true")
+    _add_window_argument(p)
     p.set_defaults(func=_cmd_fuse)
 
     p = sub.add_parser("simulate", help="write synthetic phone IMU sequences in RoNIN's layout",
                        description="Simulate pedestrians carrying a phone (hand, pocket, bag) and write "
                                    "RoNIN-layout sequence folders (data.hdf5 + info.json).")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--sequences", type=int, default=10)
-    p.add_argument("--minutes", type=float, default=5.0, help="minutes per sequence")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sequences", type=int_at_least(1), default=10, help="number of sequences (default 10)")
+    p.add_argument("--minutes", type=finite_float(0.0), default=5.0,
+                   help="minutes per sequence, at most 60 (each is simulated in memory, ~15 MB a minute)")
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="non-negative seed (default 0)")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_simulate)
@@ -246,14 +365,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-data", help="validation sequences (default: the last tenth of --data)")
     p.add_argument("--out", required=True, help="checkpoint to write")
     p.add_argument("--arch", choices=["tinyio", "r-resnet"], default="tinyio")
-    p.add_argument("--epochs", type=int, default=40)
-    p.add_argument("--batch-size", type=int, default=128)
-    p.add_argument("--lr", type=float, default=1e-4)
-    p.add_argument("--patience", type=int, default=3, help="ReduceLROnPlateau patience (epochs)")
-    p.add_argument("--step", type=int, default=10, help="window step in frames")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a shared 2-core CPU)")
-    p.add_argument("--max-batches", type=int, help="cap batches per epoch (quick runs)")
+    p.add_argument("--epochs", type=int_at_least(1), default=40)
+    p.add_argument("--batch-size", type=int_at_least(1), default=128)
+    p.add_argument("--lr", type=finite_float(0.0, 10.0), default=1e-4)
+    p.add_argument("--patience", type=int_at_least(0), default=3, help="ReduceLROnPlateau patience (epochs)")
+    p.add_argument("--step", type=int_at_least(1), default=10, help="window step in frames")
+    p.add_argument("--seed", type=int_at_least(0), default=0)
+    p.add_argument("--threads", type=int_at_least(1, 1024), default=1,
+                   help="torch threads (1 is fastest on a shared 2-core CPU)")
+    p.add_argument("--max-batches", type=int_at_least(1), help="cap batches per epoch (quick runs)")
     p.add_argument("--resume", action="store_true", help="continue from <out>.resume")
     p.add_argument("--force", action="store_true", help="overwrite --out")
     p.add_argument("--json", action="store_true")
@@ -265,9 +385,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", nargs="?", help="checkpoint or .onnx/.ort (default: the bundled checkpoint)")
     p.add_argument("--data", help="folder of RoNIN-layout sequences (default: the bundled held-out sequences)")
     p.add_argument("--baseline", choices=["zero-velocity"], help="evaluate a baseline instead of a model")
-    p.add_argument("--step", type=int, default=10)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--step", type=int_at_least(1), default=10, help="window step in frames (default 10)")
+    p.add_argument("--threads", type=int_at_least(1, 1024), default=1)
     p.add_argument("--json", action="store_true")
+    _add_window_argument(p)
     p.set_defaults(func=_cmd_evaluate)
 
     p = sub.add_parser("deploy", help="the whole job: checkpoint -> verified phone artifacts + report",
@@ -279,11 +400,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", help="held-out RoNIN-layout sequences (default: the bundled synthetic held-out split)")
     p.add_argument("--calib", help="int8 calibration sequences (default: the bundled calibration split)")
     p.add_argument("--formats", nargs="+", help="formats to export (default: all installed)")
-    p.add_argument("--replay-seconds", type=float, default=20.0, help="seconds of each held-out sequence to stream")
-    p.add_argument("--check-seconds", type=float, default=60.0,
+    p.add_argument("--replay-seconds", type=finite_float(0.0, inclusive_low=True), default=20.0,
+                   help="seconds of each held-out sequence to stream")
+    p.add_argument("--check-seconds", type=finite_float(0.0, inclusive_low=True), default=60.0,
                    help="seconds of each held-out sequence for the int8 criterion, verify and the plots")
     p.add_argument("--force", action="store_true", help="replace an existing --out")
     p.add_argument("--json", action="store_true")
+    _add_window_argument(p)
     p.set_defaults(func=_cmd_deploy)
 
     for register in _EXTRA_COMMANDS:
@@ -295,14 +418,21 @@ def build_parser() -> argparse.ArgumentParser:
 _EXTRA_COMMANDS: list[Callable[[Any], None]] = [register_export, register_verify]
 
 
+def _one_line(exc: BaseException) -> str:
+    """An error as one line: an OSError as `strerror: filename`, anything else its first line."""
+    if isinstance(exc, OSError) and exc.filename:
+        return f"{exc.strerror or exc}: {exc.filename}"
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
     except _UNUSABLE as exc:
-        message = str(exc) if not isinstance(exc, (FileNotFoundError, FileExistsError)) or not exc.filename else f"{exc.strerror}: {exc.filename}"
-        print(f"tinyio-export: error: {message}", file=sys.stderr)
+        print(f"tinyio-export: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_UNUSABLE
     except KeyboardInterrupt:
         print("tinyio-export: interrupted", file=sys.stderr)

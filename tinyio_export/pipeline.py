@@ -124,9 +124,11 @@ def budget_table(train_profile: dict | None, deploy_profile: dict, rresnet_profi
 def deploy(
     checkpoint: str | os.PathLike | None = None, out_dir: str | os.PathLike = "artifacts", *,
     data: str | os.PathLike | None = None, calib: str | os.PathLike | None = None, formats: Sequence[str] | None = None,
-    force: bool = False, replay_seconds: float = 20.0, check_seconds: float = 60.0,
+    force: bool = False, replay_seconds: float = 20.0, check_seconds: float = 60.0, window: int | None = None,
 ) -> dict[str, Any]:
     """Run the whole deploy job; returns the report dict (also written as report.md / report.html in out_dir).
+
+    `window`: the window length of a checkpoint without our config (see `load_checkpoint`).
 
     `check_seconds` of each held-out sequence feed int8's ATE criterion, verify's trajectory check and the
     plots; `replay_seconds` of each are streamed through tinyio_runtime per ONNX Runtime artifact.
@@ -157,7 +159,7 @@ def deploy(
         steps.append({"name": name, "seconds": note["seconds"]})
 
     with step("load checkpoint") as note:
-        ckpt = load_checkpoint(checkpoint)
+        ckpt = load_checkpoint(checkpoint, window=window)
         note["detail"] = f"{ckpt.path.name}, {ckpt.config.arch}, {ckpt.form} form"
     done(note, "load checkpoint")
 

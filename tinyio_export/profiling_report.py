@@ -16,7 +16,8 @@ _LABELS = {"params": "params", "flops": "FLOPs (thop)", "macs": "MACs", "peak_me
 
 
 def profile_report(
-    checkpoint: str | os.PathLike | None = None, *, arch: str | None = None, budget_path: str | os.PathLike | None = None
+    checkpoint: str | os.PathLike | None = None, *, arch: str | None = None, budget_path: str | os.PathLike | None = None,
+    window: int | None = None,
 ) -> dict[str, Any]:
     """Profile a checkpoint (or, with `arch`, the paper's layout with random weights) in both forms.
 
@@ -28,7 +29,7 @@ def profile_report(
         model, source = build_model(default_config(arch)).eval(), f"--arch {arch} (random weights)"
         form = "train"
     else:
-        ckpt = load_checkpoint(checkpoint)
+        ckpt = load_checkpoint(checkpoint, window=window)
         model, source, form = ckpt.model, str(ckpt.path), ckpt.form
     config = model.config
     train = profile_model(model).as_dict() if form == "train" else None

@@ -704,10 +704,15 @@ def _guarded(name: str, fn: Callable[[], Check]) -> Check:
 
 # --------------------------------------------------------------------------------------------- CLI
 def _cmd_verify(args: Any) -> int:
-    from .cli import EXIT_CHECK_FAILED, EXIT_OK, UsageError
+    from .checkpoint import load_checkpoint
+    from .cli import EXIT_CHECK_FAILED, EXIT_OK, UsageError, output_file
 
+    for flag, path in (("--junit", args.junit), ("--report", args.report)):
+        if path:
+            output_file(path, flag, parent_made=flag == "--report")  # refused before the checks run, not after
+    checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
-        report = verify(args.checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
+        report = verify(checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
                         windows=args.windows, trajectory_seconds=args.seconds, threads=args.threads,
                         progress=not args.json)
     except VerifyInputError as exc:
@@ -742,4 +747,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--junit", metavar="FILE", help="write a JUnit XML file (for CI test reporters)")
     p.add_argument("--report", metavar="FILE.md", help="write a Markdown report")
+    p.add_argument("--window", type=int, metavar="N",
+                   help="window length of a checkpoint without our config (default: RoNIN's config.json)")
     p.set_defaults(func=_cmd_verify)

@@ -56,8 +56,15 @@ class _Progress:
         self.stream.flush()
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """Argument errors as one line (`tinyio-reckon: error: ...`, exit 2), like every other refusal."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _OneLineParser(
         prog="tinyio-reckon",
         description="Dead-reckon an IMU recording with an exported TinyIO ONNX model (streaming, ONNX Runtime).")
     p.add_argument("model", help="exported TinyIO .onnx model")

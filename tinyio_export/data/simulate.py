@@ -61,6 +61,11 @@ __all__ = [
 GRAVITY = 9.81
 # Bumped whenever the simulated signals change (it names the bundled data's cache folder).
 SIMULATOR_VERSION = 3
+# Bounds of one simulated sequence: a sequence is simulated whole in memory, ~15 MB per minute at 200 Hz
+# (measured: 153 MB peak for 10 minutes), so an hour is ~0.9 GB; RoNIN's recordings are 2-10 minutes.
+MAX_MINUTES = 60.0
+MAX_RATE_HZ = 2000.0
+MAX_SEQUENCES = 10000
 SURGE_PHASE = 0.0  # rad, surge relative to the bounce's fundamental
 
 PLACEMENTS = ("hand", "pocket", "bag")
@@ -327,6 +332,17 @@ def _placement_model(placement, rng, tau, s, k, phi):
 # --------------------------------------------------------------------------- public API
 
 
+def check_simulation_size(minutes: float, sequences: int = 1, rate_hz: float = 200) -> None:
+    """ValueError unless 0 < minutes <= MAX_MINUTES, 1 <= sequences <= MAX_SEQUENCES, 0 < rate_hz <= MAX_RATE_HZ."""
+    if isinstance(minutes, bool) or not isinstance(minutes, (int, float)) or not 0 < minutes <= MAX_MINUTES:
+        raise ValueError(f"minutes must be in (0, {MAX_MINUTES:g}] (one sequence is simulated in memory, "
+                         f"~15 MB per minute), got {minutes!r}")
+    if isinstance(sequences, bool) or not isinstance(sequences, int) or not 1 <= sequences <= MAX_SEQUENCES:
+        raise ValueError(f"sequences must be an integer in [1, {MAX_SEQUENCES}], got {sequences!r}")
+    if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not 0 < rate_hz <= MAX_RATE_HZ:
+        raise ValueError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}], got {rate_hz!r}")
+
+
 def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool = True,
                       placement: Optional[str] = None, imu: Optional[dict] = None) -> dict:
     """Simulate one walk with a phone; returns RoNIN-layout arrays, ``info`` and ``truth``.
@@ -346,8 +362,7 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
     ``imu`` overrides entries of :data:`PHONE_IMU`. Deterministic for a seed
     (an int or a sequence of ints).
     """
-    if minutes <= 0 or rate_hz <= 0:
-        raise ValueError("minutes and rate_hz must be positive")
+    check_simulation_size(minutes, rate_hz=rate_hz)
     cfg = dict(PHONE_IMU)
     if imu:
         unknown = set(imu) - set(cfg)
@@ -495,6 +510,9 @@ def simulate_dataset(out_dir, sequences: int, minutes: float, seed: int,
     (existing ones are replaced). ``progress(i, n)`` is called after each
     sequence with ``i`` = number of sequences written so far (1..n).
     """
+    check_simulation_size(minutes, sequences, rate_hz)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     n = int(sequences)

@@ -29,6 +29,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--force", action="store_true", help="replace a non-empty --out (swapped in at the end)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--json", action="store_true", help="print the manifest as JSON")
+    p.add_argument("--window", type=int, metavar="N",
+                   help="window length of a checkpoint without our config (default: RoNIN's config.json)")
     p.set_defaults(func=_cmd_export)
 
 
@@ -65,11 +67,13 @@ def _summary(manifest: dict) -> str:
 
 
 def _cmd_export(args: argparse.Namespace) -> int:
+    from ..checkpoint import load_checkpoint
     from . import ExportInputError, exit_code, export_artifacts
 
+    checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
         manifest = export_artifacts(
-            args.checkpoint, args.out, formats=args.formats, calib_dir=args.calib, force=args.force,
+            checkpoint, args.out, formats=args.formats, calib_dir=args.calib, force=args.force,
             progress=not args.quiet, heldout_dir=args.heldout, latency_runs=args.latency_runs,
         )
     except ExportInputError as exc:

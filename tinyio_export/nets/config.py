@@ -7,7 +7,49 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
-from typing import Any, Union
+from typing import Any, Iterable, Union
+
+# Bounds checked before a model is built (a config is data from a file). Generous against every published
+# inertial-odometry layout (widths <= 1024, depths <= 23, windows <= 400 samples); what they stop is a
+# config that would allocate gigabytes or build millions of modules before its weights are even compared.
+MAX_WINDOW = 65536  # samples; the runtime's bound on model metadata is the same
+MAX_WIDTH = 16384  # channels of any layer
+MAX_DEPTH = 256  # blocks per stage / group
+MAX_STAGES = 16
+
+
+def _check_int(name: str, value: Any, low: int, high: int) -> int:
+    """`value` as an int in [low, high], else ValueError naming the field (bools and non-integers refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value != value or value != int(value):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if not low <= int(value) <= high:
+        raise ValueError(f"{name} = {int(value)} is out of bounds [{low}, {high}]")
+    return int(value)
+
+
+def _check_ints(name: str, values: Iterable[Any], low: int, high: int) -> tuple[int, ...]:
+    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
+        raise ValueError(f"{name} must be a list of integers, got {values!r}")
+    values = tuple(values)
+    if not 1 <= len(values) <= MAX_STAGES:
+        raise ValueError(f"{name} must have 1 to {MAX_STAGES} entries, got {len(values)}")
+    return tuple(_check_int(f"{name}[{i}]", v, low, high) for i, v in enumerate(values))
+
+
+def _check_dropout(value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value < 1.0:
+        raise ValueError(f"head_dropout must be a number in [0, 1), got {value!r}")
+    return float(value)
+
+
+def _check_common(config: Any) -> None:
+    """The fields every layout shares: channels, window, head; the head must see at least one sample."""
+    for name, low, high in (("in_channels", 1, MAX_WIDTH), ("window", 2, MAX_WINDOW), ("out_dim", 1, MAX_WIDTH),
+                            ("head_transition", 1, MAX_WIDTH), ("head_fc", 1, MAX_WIDTH)):
+        object.__setattr__(config, name, _check_int(name, getattr(config, name), low, high))
+    object.__setattr__(config, "head_dropout", _check_dropout(config.head_dropout))
+    if config.head_in_dim < 1:
+        raise ValueError(f"window = {config.window} is too short for this layout (no sample reaches the head)")
 
 
 @dataclass(frozen=True)
@@ -34,12 +76,20 @@ class TinyIOConfig:
     arch: str = field(default="tinyio", init=False)
 
     def __post_init__(self) -> None:
-        for name in ("stage_widths", "stage_depths", "stage_strides"):
-            object.__setattr__(self, name, tuple(int(v) for v in getattr(self, name)))
+        for name, low, high in (("stage_widths", 1, MAX_WIDTH), ("stage_depths", 1, MAX_DEPTH),
+                                ("stage_strides", 1, 8)):
+            object.__setattr__(self, name, _check_ints(name, getattr(self, name), low, high))
         if not (len(self.stage_widths) == len(self.stage_depths) == len(self.stage_strides)):
             raise ValueError("stage_widths, stage_depths and stage_strides must have the same length")
-        if any(d < 1 for d in self.stage_depths):
-            raise ValueError("every stage needs at least one block")
+        for name, low, high in (("stem_width", 1, MAX_WIDTH), ("end_width", 1, MAX_WIDTH),
+                                ("dpaa_reduction", 1, MAX_WIDTH), ("dpaa_kernel", 1, 255)):
+            object.__setattr__(self, name, _check_int(name, getattr(self, name), low, high))
+        for name in ("stem_pool", "identity_bn", "use_dpaa"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
+        if self.use_dpaa and self.dpaa_kernel % 2 == 0:
+            raise ValueError(f"dpaa_kernel must be odd, got {self.dpaa_kernel}")
+        _check_common(self)
 
     @property
     def head_in_dim(self) -> int:
@@ -68,7 +118,13 @@ class RResNetConfig:
     arch: str = field(default="r-resnet", init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "group_sizes", tuple(int(v) for v in self.group_sizes))
+        object.__setattr__(self, "group_sizes", _check_ints("group_sizes", self.group_sizes, 1, MAX_DEPTH))
+        object.__setattr__(self, "base_width", _check_int("base_width", self.base_width, 1, MAX_WIDTH))
+        object.__setattr__(self, "kernel_size", _check_int("kernel_size", self.kernel_size, 1, 255))
+        if self.base_width * 2 ** (len(self.group_sizes) - 1) > MAX_WIDTH:
+            raise ValueError(f"base_width {self.base_width} doubled over {len(self.group_sizes)} groups exceeds "
+                             f"{MAX_WIDTH} channels")
+        _check_common(self)
 
     @property
     def widths(self) -> tuple[int, ...]:
@@ -101,7 +157,7 @@ def config_from_dict(data: dict[str, Any]) -> ModelConfig:
     """Rebuild a config; unknown keys are an error so that typos do not pass silently."""
     data = dict(data)
     arch = data.pop("arch", "tinyio")
-    if arch not in ARCHS:
+    if not isinstance(arch, str) or arch not in ARCHS:
         raise ValueError(f"unknown arch {arch!r}; expected one of {sorted(ARCHS)}")
     cls = ARCHS[arch]
     known = {f.name for f in dataclasses.fields(cls) if f.init}
