@@ -3,8 +3,8 @@
     python benchmarks/bench_csv_memory.py --rows 1000000
 
 Writes a CSV of `--rows` rows (t, gyro, accel, game_rv, gt_x, gt_y at 200 Hz) into a temporary folder, then
-reads it with `tinyio_runtime.io.read_csv_recording` in a fresh process and reports that process's peak RSS
-before and after the read (resource.getrusage, Linux kilobytes).
+reads it with `tinyio_runtime.io.read_csv_recording` in a fresh process and reports that process's RSS before
+the read and its peak RSS after it (/proc/self/status VmRSS and VmHWM; Linux).
 """
 from __future__ import annotations
 
@@ -17,13 +17,14 @@ from pathlib import Path
 import numpy as np
 
 CHILD = """
-import resource, sys
+import sys
 import numpy as np
 from tinyio_runtime.io import read_csv_recording
-import os
-before = int(open('/proc/self/statm').read().split()[1]) * os.sysconf('SC_PAGE_SIZE') // 1024  # RSS now, kB
+def status(key):  # kB; VmHWM is this process's peak RSS (getrusage's ru_maxrss survives exec from a big parent)
+    return int(next(ln for ln in open('/proc/self/status') if ln.startswith(key)).split()[1])
+before = status('VmRSS:')
 rec = read_csv_recording(sys.argv[1])
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+after = status('VmHWM:')
 arrays = sum(a.nbytes for a in (rec.t, rec.gyro, rec.accel, rec.game_rv, rec.gt_t, rec.gt_xy) if a is not None)
 print(before, after, arrays, len(rec))
 """

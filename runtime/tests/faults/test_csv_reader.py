@@ -1,5 +1,4 @@
 """Fault class: the CSV reader knows its input (encoding, line ends, time unit) and streams it in blocks."""
-import resource
 import subprocess
 import sys
 
@@ -9,7 +8,7 @@ import pytest
 from tinyio_runtime import io as rio
 from tinyio_runtime.io import RecordingError, read_csv_recording, write_recording_csv
 
-from conftest import walk
+from reader_faults import walk
 
 
 @pytest.fixture
@@ -55,17 +54,18 @@ def test_blocks_give_the_same_recording(csv_file, monkeypatch):
 
 
 CHILD = """
-import resource, sys
+import sys
 from tinyio_runtime.io import read_csv_recording
-import os
-before = int(open('/proc/self/statm').read().split()[1]) * os.sysconf('SC_PAGE_SIZE') // 1024  # RSS now, kB
+def status(key):  # kB; VmHWM is this process's peak RSS (getrusage's ru_maxrss survives exec from a big parent)
+    return int(next(ln for ln in open('/proc/self/status') if ln.startswith(key)).split()[1])
+before = status('VmRSS:')
 rec = read_csv_recording(sys.argv[1])
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+after = status('VmHWM:')
 print((after - before) * 1024, sum(a.nbytes for a in (rec.t, rec.gyro, rec.accel, rec.game_rv, rec.gt_t, rec.gt_xy)))
 """
 
 
-@pytest.mark.skipif(sys.platform != "linux", reason="ru_maxrss in kB is Linux's")
+@pytest.mark.skipif(sys.platform != "linux", reason="reads /proc/self/status")
 def test_reading_memory_is_about_the_arrays_not_the_text(tmp_path):
     # 300k rows (34 MB of CSV): the whole-file reader grew RSS by 6.6x the arrays it returned, this one by 2.1x
     rng = np.random.default_rng(0)

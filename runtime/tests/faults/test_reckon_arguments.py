@@ -10,7 +10,7 @@ from tinyio_runtime.io import write_recording_csv
 from tinyio_runtime.model import MAX_WINDOW, ModelMetadataError
 from tinyio_runtime.reckoner import DeadReckoner, reckon_offline
 
-from conftest import META, walk
+from reader_faults import META, model, walk  # noqa: F401 (model: a fixture)
 
 
 def dynamic_window_model(path, metadata):

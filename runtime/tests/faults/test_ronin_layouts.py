@@ -8,7 +8,7 @@ from tinyio_runtime import ronin
 from tinyio_runtime.cli import main
 from tinyio_runtime.io import read_recording, write_recording_csv
 
-from conftest import walk, write_walk
+from reader_faults import model, walk, write_walk  # noqa: F401 (model: a fixture)
 
 h5py = pytest.importorskip("h5py")
 

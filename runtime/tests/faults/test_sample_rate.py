@@ -9,7 +9,7 @@ from tinyio_runtime import ronin, timebase
 from tinyio_runtime.cli import main
 from tinyio_runtime.io import RecordingError, read_recording, write_recording_csv
 
-from conftest import REAL_DATA, walk, write_walk
+from reader_faults import REAL_DATA, model, walk, write_walk  # noqa: F401 (model: a fixture)
 
 pytest.importorskip("h5py")
 

@@ -1,4 +1,5 @@
-"""Fixtures of the runtime's fault suite: small models and recordings at chosen rates and time units."""
+"""Helpers and fixtures of the runtime's fault suite (imported by name: a conftest.py here would shadow the
+tests' own `conftest` module): small models and recordings at chosen rates and time units."""
 import sys
 from pathlib import Path
 
