@@ -147,7 +147,8 @@ def predictor_for(path: str | os.PathLike | None, threads: int = 1, *, step: int
     """A predictor for a checkpoint (.pt/.pth, default: bundled) or an exported .onnx/.ort file.
 
     Returns (predictor, source, window, sample rate in Hz): the model's own window and rate, so the data are
-    windowed and resampled to what the model was trained on. `window` is for checkpoints without our config.
+    windowed and resampled to what the model was trained on. `window` is for checkpoints without our config;
+    `threads` sets ONNX Runtime's intra-op threads, or torch's for a checkpoint.
     """
     if path is not None and Path(path).suffix in (".onnx", ".ort"):
         if not Path(path).is_file():
@@ -156,7 +157,10 @@ def predictor_for(path: str | os.PathLike | None, threads: int = 1, *, step: int
         if window is not None and window != model_window:
             raise EvaluateInputError(f"{path}: the model's window is {model_window}; --window {window} contradicts it")
         return predict, str(path), model_window, rate
+    import torch
+
     from .checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(path, window=window)
+    torch.set_num_threads(threads)  # --threads for torch too: on a shared 2-core CPU one thread is the fastest
     return torch_predictor(ckpt.model), str(ckpt.path), int(ckpt.config.window), DEFAULT_RATE_HZ

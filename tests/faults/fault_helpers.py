@@ -9,7 +9,10 @@ from tinyio_export.cli import main
 def cli(capsys):
     """Run `tinyio-export ARGS`; returns (exit code, stdout, stderr)."""
     def run(*argv):
-        code = main([str(a) for a in argv])
+        try:
+            code = main([str(a) for a in argv])
+        except SystemExit as exc:  # argparse's refusals
+            code = exc.code
         out, err = capsys.readouterr()
         return code, out, err
     return run
