@@ -434,6 +434,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _UNUSABLE as exc:
         print(f"tinyio-export: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_UNUSABLE
+    except RecursionError:  # a JSON file (manifest, config) nested thousands deep: Python's parser gives up
+        print("tinyio-export: error: an input file is nested too deeply to read (RecursionError)", file=sys.stderr)
+        return EXIT_UNUSABLE
     except KeyboardInterrupt:
         print("tinyio-export: interrupted", file=sys.stderr)
         return 130
