@@ -24,7 +24,7 @@ from torch import nn
 
 from ._version import __version__
 from .nets import ModelConfig, RResNetConfig, TinyIOConfig, build_model, config_from_dict, config_to_dict
-from .nets.config import MAX_WINDOW
+from .limits import MAX_WINDOW
 from .paths import bundled_checkpoint
 from .reparam import is_deploy_form
 

@@ -14,6 +14,7 @@ from typing import Any, Callable, Sequence
 
 from ._version import __version__
 from .budget import BudgetError
+from .limits import MAX_WINDOW
 from .checkpoint import CheckpointError
 from .export import ExportInputError
 from .export.command import register as register_export
@@ -106,8 +107,6 @@ def output_folder(path: str | Path, flag: str) -> Path:
 
 
 def _add_window_argument(p: argparse.ArgumentParser) -> None:
-    from .nets.config import MAX_WINDOW
-
     p.add_argument("--window", type=int_at_least(2, MAX_WINDOW), metavar="N",
                    help="window length of a checkpoint without our config (default: RoNIN's config.json beside "
                         "it or above checkpoints/, else inferred from the head; ambiguous is refused)")

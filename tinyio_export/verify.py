@@ -741,12 +741,17 @@ def register(subparsers: Any) -> None:
     p.add_argument("artifact_dir", help="the export folder (holds manifest.json)")
     p.add_argument("--data", help="RoNIN-layout sequences (default: the bundled synthetic held-out sequences)")
     p.add_argument("--budget", help="budget TOML (default: models/<arch>/budget.toml)")
-    p.add_argument("--windows", type=int, default=256, help="real windows in the tensor check (default 256)")
-    p.add_argument("--seconds", type=float, default=180.0, help="seconds of data per artifact in the trajectory check")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a shared 2-core CPU)")
+    from .cli import finite_float, int_at_least  # the CLI is loaded by the time it registers us
+    from .limits import MAX_WINDOW
+
+    p.add_argument("--windows", type=int_at_least(1), default=256, help="real windows in the tensor check (default 256)")
+    p.add_argument("--seconds", type=finite_float(0.0, inclusive_low=True), default=180.0,
+                   help="seconds of data per artifact in the trajectory check")
+    p.add_argument("--threads", type=int_at_least(1, 1024), default=1,
+                   help="torch threads (1 is fastest on a shared 2-core CPU)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--junit", metavar="FILE", help="write a JUnit XML file (for CI test reporters)")
     p.add_argument("--report", metavar="FILE.md", help="write a Markdown report")
-    p.add_argument("--window", type=int, metavar="N",
+    p.add_argument("--window", type=int_at_least(2, MAX_WINDOW), metavar="N",
                    help="window length of a checkpoint without our config (default: RoNIN's config.json)")
     p.set_defaults(func=_cmd_verify)

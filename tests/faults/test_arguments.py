@@ -104,3 +104,16 @@ def test_an_os_error_is_one_line(tmp_path, cli):
 def test_commands_that_load_checkpoints_take_window(command, cli):
     code, out, _ = cli(command, "--help")
     assert code == 0 and "--window" in out
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["verify", "ckpt.pt", "art", "--threads", "0"], "--threads"),
+    (["verify", "ckpt.pt", "art", "--windows", "0"], "--windows"),
+    (["verify", "ckpt.pt", "art", "--seconds", "nan"], "--seconds"),
+    (["export", "--out", "o", "--latency-runs", "0"], "--latency-runs"),
+    (["export", "--out", "o", "--window", "1"], "--window"),
+    (["deploy", "--replay-seconds", "inf"], "--replay-seconds"),
+])
+def test_verify_export_deploy_numbers(cli, argv, flag):
+    code, _, err = cli(*argv)
+    assert code == 2 and one_line_error(err) and flag in err, err

@@ -25,11 +25,15 @@ def register(subparsers: Any) -> None:
                                                    "(default: the bundled synthetic calibration split)")
     p.add_argument("--heldout", metavar="DATA", help="RoNIN-layout sequences for int8's ATE criterion "
                                                      "(default: the bundled synthetic held-out split)")
-    p.add_argument("--latency-runs", type=int, default=300, help="runs per model when timing int8 (default 300)")
+    from ..cli import int_at_least  # the CLI is loaded by the time it registers us
+    from ..limits import MAX_WINDOW
+
+    p.add_argument("--latency-runs", type=int_at_least(1), default=300,
+                   help="runs per model when timing int8 (default 300)")
     p.add_argument("--force", action="store_true", help="replace a non-empty --out (swapped in at the end)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--json", action="store_true", help="print the manifest as JSON")
-    p.add_argument("--window", type=int, metavar="N",
+    p.add_argument("--window", type=int_at_least(2, MAX_WINDOW), metavar="N",
                    help="window length of a checkpoint without our config (default: RoNIN's config.json)")
     p.set_defaults(func=_cmd_export)
 

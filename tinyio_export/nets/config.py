@@ -9,10 +9,11 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Union
 
+from ..limits import MAX_WINDOW
+
 # Bounds checked before a model is built (a config is data from a file). Generous against every published
 # inertial-odometry layout (widths <= 1024, depths <= 23, windows <= 400 samples); what they stop is a
 # config that would allocate gigabytes or build millions of modules before its weights are even compared.
-MAX_WINDOW = 65536  # samples; the runtime's bound on model metadata is the same
 MAX_WIDTH = 16384  # channels of any layer
 MAX_DEPTH = 256  # blocks per stage / group
 MAX_STAGES = 16
