@@ -25,7 +25,8 @@ def status(key):  # kB; VmHWM is this process's peak RSS (getrusage's ru_maxrss 
 before = status('VmRSS:')
 rec = read_csv_recording(sys.argv[1])
 after = status('VmHWM:')
-arrays = sum(a.nbytes for a in (rec.t, rec.gyro, rec.accel, rec.game_rv, rec.gt_t, rec.gt_xy) if a is not None)
+arrays = sum({id(a): a.nbytes for a in (rec.t, rec.gyro, rec.accel, rec.game_rv, rec.gt_t, rec.gt_xy)
+              if a is not None}.values())  # gt_t may be t itself
 print(before, after, arrays, len(rec))
 """
 

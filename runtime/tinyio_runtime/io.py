@@ -187,13 +187,38 @@ def iter_csv_blocks(path, block_rows: int = CSV_BLOCK_ROWS) -> Iterator[Tuple[Tu
             raise RecordingError(f"{p}: not a readable CSV file ({exc})") from None
 
 
-def _concat_field(blocks: List[np.ndarray], lo: int, hi: int) -> np.ndarray:
-    out = np.empty((sum(b.shape[0] for b in blocks), hi - lo))
-    row = 0
-    for b in blocks:
-        out[row:row + b.shape[0]] = b[:, lo:hi]
-        row += b.shape[0]
-    return out
+def _count_newlines(path: Path) -> int:
+    """Newlines in the file, counted in 1 MB reads: an upper bound on its rows (for preallocating)."""
+    count = 0
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            count += chunk.count(b"\n")
+    return count
+
+
+class _Fields:
+    """The recording's fields (column ranges of the parsed blocks), each an array allocated once and filled
+    block by block (grown only if the newline count underestimated the rows, e.g. CR-only line ends), so the
+    peak is the fields themselves plus one block."""
+
+    def __init__(self, capacity: int, spans: Tuple[Tuple[int, int], ...]):
+        self.spans = spans
+        self.arrays = [np.empty((max(capacity, 1), hi - lo)) for lo, hi in spans]
+        self.rows = 0
+
+    def append(self, block: np.ndarray) -> None:
+        n = block.shape[0]
+        if self.rows + n > self.arrays[0].shape[0]:
+            size = max(2 * self.arrays[0].shape[0], self.rows + n)
+            self.arrays = [np.concatenate([a[:self.rows], np.empty((size - self.rows, a.shape[1]))])
+                           for a in self.arrays]
+        for a, (lo, hi) in zip(self.arrays, self.spans):
+            a[self.rows:self.rows + n] = block[:, lo:hi]
+        self.rows += n
+
+    def result(self) -> list:
+        """The fields trimmed to the rows read (views: over-allocation is at most the skipped lines)."""
+        return [a[:self.rows] for a in self.arrays]
 
 
 def read_csv_recording(path) -> Recording:
@@ -203,28 +228,33 @@ def read_csv_recording(path) -> Recording:
     not seconds (milliseconds, microseconds, nanoseconds) are refused naming the unit they look like.
     """
     p = Path(path)
-    blocks, malformed, names = [], 0, CSV_COLUMNS
+    fields, malformed, names = None, 0, CSV_COLUMNS
     for names, block, bad in iter_csv_blocks(p):
-        blocks.append(block)
+        if fields is None:
+            spans = ((0, 1), (1, 4), (4, 7), (7, 11)) + (((11, 13),) if len(names) > len(CSV_COLUMNS) else ())
+            fields = _Fields(_count_newlines(p), spans)
+        fields.append(block)
         malformed += bad
-    if not blocks or sum(b.shape[0] for b in blocks) == 0:
+    if fields is None or fields.rows == 0:
         raise RecordingError(f"{p}: no data rows")
-    t = _concat_field(blocks, 0, 1)[:, 0]
+    t, gyro, accel, game_rv, *gt = fields.result()
+    t = t[:, 0]
+    gt = gt[0] if gt else None
+    del fields
     problem = timebase.time_unit_problem(t)
     if problem:
         raise RecordingError(f"{p}: column t: {problem}")
-    gyro, accel, game_rv = (_concat_field(blocks, lo, hi) for lo, hi in ((1, 4), (4, 7), (7, 11)))
-    gt = _concat_field(blocks, 11, 13) if len(names) > len(CSV_COLUMNS) else None
-    del blocks
     rec = Recording(name=p.stem, path=p, kind="csv", t=t, gyro=gyro, accel=accel, game_rv=game_rv,
                     malformed_rows=malformed)
     if gt is not None:
         ok = np.isfinite(gt).all(axis=1) & np.isfinite(t)
         if np.count_nonzero(ok) >= 2:
-            gt_t = t[ok]
-            order = np.argsort(gt_t, kind="stable")
-            rec.gt_t = gt_t[order]
-            rec.gt_xy = gt[ok][order]
+            # the usual case (ground truth on every row, times in order) shares the arrays instead of copying
+            gt_t, gt_xy = (t, gt) if ok.all() else (t[ok], gt[ok])
+            if not np.all(gt_t[1:] >= gt_t[:-1]):
+                order = np.argsort(gt_t, kind="stable")
+                gt_t, gt_xy = gt_t[order], gt_xy[order]
+            rec.gt_t, rec.gt_xy = gt_t, gt_xy
     return rec
 
 

@@ -61,13 +61,14 @@ def status(key):  # kB; VmHWM is this process's peak RSS (getrusage's ru_maxrss 
 before = status('VmRSS:')
 rec = read_csv_recording(sys.argv[1])
 after = status('VmHWM:')
-print((after - before) * 1024, sum(a.nbytes for a in (rec.t, rec.gyro, rec.accel, rec.game_rv, rec.gt_t, rec.gt_xy)))
+print((after - before) * 1024, sum({id(a): a.nbytes for a in (rec.t, rec.gyro, rec.accel, rec.game_rv, rec.gt_t, rec.gt_xy)}.values()))
 """
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="reads /proc/self/status")
 def test_reading_memory_is_about_the_arrays_not_the_text(tmp_path):
     # 300k rows (34 MB of CSV): the whole-file reader grew RSS by 6.6x the arrays it returned, this one by 2.1x
+    # (1.3x at 1e6 rows: one block of text and numbers is a fixed cost)
     rng = np.random.default_rng(0)
     rows = 300_000
     block = rng.normal(size=(rows, 13))
