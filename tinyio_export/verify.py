@@ -709,7 +709,7 @@ def _cmd_verify(args: Any) -> int:
 
     for flag, path in (("--junit", args.junit), ("--report", args.report)):
         if path:
-            output_file(path, flag, parent_made=flag == "--report")  # refused before the checks run, not after
+            output_file(path, flag, parent_made=True)  # a directory is refused before the checks run, not after
     checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
         report = verify(checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
