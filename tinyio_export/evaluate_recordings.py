@@ -11,7 +11,6 @@ covers fewer than two waypoints is listed as not scored.
 """
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -24,36 +23,11 @@ from tinyio_runtime.metrics import interpolate_positions, stream_trajectory, way
 from tinyio_runtime.reckoner import model_windows
 from tinyio_runtime.replay import score
 
-from .evaluate import Predictor, onnx_predictor, torch_predictor
+from .evaluate import Predictor
 
 WAYPOINT_KEYS = ("path_length_ratio", "path_length_ratio_full", "waypoint_error", "zero_velocity_error",
                  "error_ratio")
 DENSE_KEYS = ("ate", "rte", "pde")
-
-
-def recording_predictor(path: str | os.PathLike | None, threads: int = 1) -> tuple[Predictor, str, int, float]:
-    """``(predict, source, window, sample_rate_hz)`` for a checkpoint (default: bundled) or an .onnx/.ort file;
-    the ONNX file's window and rate come from its metadata, a checkpoint's window from its config."""
-    if path is not None and Path(path).suffix.lower() in (".onnx", ".ort"):
-        from tinyio_runtime.model import ModelMetadataError, load_session, read_model_info
-
-        from .cli import UsageError
-
-        if not Path(path).is_file():
-            raise FileNotFoundError(2, "No such file", str(path))
-        try:
-            info = read_model_info(load_session(str(path), threads=threads))
-        except ModelMetadataError as exc:
-            raise UsageError(str(exc).splitlines()[0]) from None
-        return onnx_predictor(path, threads), str(path), info.window, info.sample_rate_hz
-    import torch
-
-    from .checkpoint import load_checkpoint
-    from .export.onnx import SAMPLE_RATE_HZ
-
-    torch.set_num_threads(max(1, int(threads)))  # more threads than free cores is several times slower
-    ckpt = load_checkpoint(path)
-    return torch_predictor(ckpt.model), str(ckpt.path), int(ckpt.config.window), float(SAMPLE_RATE_HZ)
 
 
 def evaluate_recording(predict: Predictor, rec, window: int, step: int, rate_hz: float) -> dict[str, Any]:
@@ -171,7 +145,7 @@ def run_evaluate_command(args: Any) -> int:
 
     from .cli import EXIT_CHECK_FAILED, EXIT_OK, UsageError
     from .console import Progress
-    from .evaluate import zero_velocity
+    from .evaluate import EvaluateInputError, predictor_for, zero_velocity
 
     paths = android.find_android_logs(args.data) or [Path(args.data)]
     if args.baseline:
@@ -182,7 +156,11 @@ def run_evaluate_command(args: Any) -> int:
         window = 200  # the paper's and the bundled model's window: only when the windows start matters here
         predict, source, rate = zero_velocity, "zero-velocity baseline", float(SAMPLE_RATE_HZ)
     else:
-        predict, source, window, rate = recording_predictor(args.model, threads=args.threads)
+        try:
+            predict, source, window, rate = predictor_for(args.model, threads=args.threads, step=args.step,
+                                                          window=getattr(args, "window", None))
+        except EvaluateInputError as exc:
+            raise UsageError(str(exc)) from None
     if args.step < 1:
         raise UsageError("--step must be >= 1")
     bar = Progress(len(paths), "evaluate")

@@ -117,12 +117,12 @@ def train(
                         + 2 ** 20):
         _check_start(out, resume_path, resume, force)
         return _train(train_data, val_data, out, resume_path, settings, resume=resume, provenance=provenance,
-                      progress=progress, config=config)
+                      progress=progress, config=config, init_state=init_state)
 
 
 def _train(train_data: WindowSet, val_data: WindowSet, out: Path, resume_path: Path, settings: TrainSettings, *,
            resume: bool, provenance: dict[str, Any] | None, progress: bool | None,
-           config: ModelConfig) -> dict[str, Any]:
+           config: ModelConfig, init_state: dict[str, torch.Tensor] | None = None) -> dict[str, Any]:
     torch.set_num_threads(settings.threads)
     torch.manual_seed(settings.seed)
     model = build_model(config)

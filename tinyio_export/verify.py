@@ -850,10 +850,15 @@ def _guarded(name: str, fn: Callable[[], Check]) -> Check:
 
 # --------------------------------------------------------------------------------------------- CLI
 def _cmd_verify(args: Any) -> int:
-    from .cli import EXIT_CHECK_FAILED, EXIT_OK, UsageError
+    from .checkpoint import load_checkpoint
+    from .cli import EXIT_CHECK_FAILED, EXIT_OK, UsageError, output_file
 
+    for flag, path in (("--junit", args.junit), ("--report", args.report)):
+        if path:
+            output_file(path, flag, parent_made=True)  # a directory is refused before the checks run, not after
+    checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
-        report = verify(args.checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
+        report = verify(checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
                         windows=args.windows, trajectory_seconds=args.seconds, threads=args.threads,
                         progress=not args.json, require=args.require)
     except VerifyInputError as exc:
@@ -883,13 +888,20 @@ def register(subparsers: Any) -> None:
     p.add_argument("artifact_dir", help="the export folder (holds manifest.json)")
     p.add_argument("--data", help="RoNIN-layout sequences (default: the bundled synthetic held-out sequences)")
     p.add_argument("--budget", help="budget TOML (default: models/<arch>/budget.toml)")
-    p.add_argument("--windows", type=int, default=256, help="real windows in the tensor check (default 256)")
-    p.add_argument("--seconds", type=float, default=180.0, help="seconds of data per artifact in the trajectory check")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest on a shared 2-core CPU)")
+    from .cli import finite_float, int_at_least  # the CLI is loaded by the time it registers us
+    from .limits import MAX_WINDOW
+
+    p.add_argument("--windows", type=int_at_least(1), default=256, help="real windows in the tensor check (default 256)")
+    p.add_argument("--seconds", type=finite_float(0.0, inclusive_low=True), default=180.0,
+                   help="seconds of data per artifact in the trajectory check")
+    p.add_argument("--threads", type=int_at_least(1, 1024), default=1,
+                   help="torch threads (1 is fastest on a shared 2-core CPU)")
     p.add_argument("--require", metavar="FORMATS",
                    help="formats the folder must hold, a comma list, 'all' or 'none' (default: every format the "
                         f"exporter always writes: {','.join(DEFAULT_REQUIRED)})")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--junit", metavar="FILE", help="write a JUnit XML file (for CI test reporters)")
     p.add_argument("--report", metavar="FILE.md", help="write a Markdown report")
+    p.add_argument("--window", type=int_at_least(2, MAX_WINDOW), metavar="N",
+                   help="window length of a checkpoint without our config (default: RoNIN's config.json)")
     p.set_defaults(func=_cmd_verify)

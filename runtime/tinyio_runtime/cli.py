@@ -29,7 +29,7 @@ from typing import List, Optional
 
 import numpy as np
 
-from . import metrics
+from . import metrics, timebase
 from .io import RecordingError, read_recording, write_trajectory_csv
 from .model import ModelMetadataError
 from .reckoner import DeadReckoner
@@ -63,8 +63,15 @@ class _Progress:
         self.stream.flush()
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """Argument errors as one line (`tinyio-reckon: error: ...`, exit 2), like every other refusal."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _OneLineParser(
         prog="tinyio-reckon",
         description="Dead-reckon an IMU recording with an exported TinyIO ONNX model (streaming, ONNX Runtime).")
     p.add_argument("model", help="exported TinyIO .onnx model")
@@ -148,8 +155,10 @@ def main(argv: Optional[List[str]] = None) -> int:
         return _error("--threads must be >= 1")
     if args.step is not None and args.step < 1:
         return _error("--step must be >= 1")
-    if not args.max_gap > 0:
-        return _error("--max-gap must be > 0")
+    if not args.max_gap > 0 or args.max_gap == float("inf"):
+        return _error("--max-gap must be a finite number > 0")
+    if args.rate is not None and not (args.rate > 0 and args.rate < float("inf")):
+        return _error("--rate must be a finite number > 0")
 
     try:
         rec = read_recording(args.input)
@@ -197,10 +206,13 @@ def main(argv: Optional[List[str]] = None) -> int:
             return _error(f"{args.plot}: cannot draw the plot ({exc})")
 
     duration = rec.duration
+    input_rate = timebase.estimate_rate_hz(rec.t)
+    resampled = not timebase.is_at_rate(rec.t, rk.rate)
     summary = {
         "model": str(args.model), "input": str(args.input), "kind": rec.kind, "out": str(args.out),
         "plot": args.plot, "samples": n, "duration_s": duration, "estimates": int(est.shape[0]),
         "window": rk.window, "step": rk.step, "sample_rate_hz": rk.rate,
+        "input_rate_hz": input_rate, "resampled": resampled, "dropped_nonfinite_by_reader": rec.dropped_nonfinite,
         "origin": origin.tolist(), "gt_kind": rec.gt_kind if rec.has_gt else None, "metrics": res,
         "malformed_rows": rec.malformed_rows, "input_meta": rec.meta,
         "stats": st.as_dict(), "elapsed_s": elapsed,
@@ -209,7 +221,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     if args.json:
         print(json.dumps(summary, allow_nan=True))
         return 0
-    print(f"{rec.kind} input {args.input}: {n} samples, {duration:.1f} s; "
+    rate_note = (f"at {input_rate:.4g} Hz, resampled to the model's {rk.rate:g} Hz" if resampled
+                 else f"at {input_rate:.4g} Hz")
+    print(f"{rec.kind} input {args.input}: {n} samples, {duration:.1f} s {rate_note}; "
           f"model window {rk.window} step {rk.step} @ {rk.rate:g} Hz")
     print(f"wrote {t_est.shape[0]} positions to {args.out}"
           + (f" and the plot to {args.plot}" if args.plot else "")
@@ -227,6 +241,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     if rec.malformed_rows:
         what = "lines" if rec.kind == "android" else "CSV rows"
         input_report += f"; malformed {what} skipped: {rec.malformed_rows}"
+    if rec.dropped_nonfinite:
+        input_report += f"; non-finite frames dropped by the reader: {rec.dropped_nonfinite}"
     if rec.meta.get("orientation"):
         input_report += f"; orientation from {rec.meta['orientation']}"
     if rec.meta.get("ignored"):

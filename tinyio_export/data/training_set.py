@@ -8,9 +8,9 @@ from pathlib import Path
 
 from tinyio_runtime.android import find_android_logs
 from tinyio_runtime.io import RecordingError
-from tinyio_runtime.ronin import list_sequences, load_sequence
+from tinyio_runtime.ronin import conform_rate, list_sequences, load_sequence
 
-from ..console import Progress
+from ..console import Progress, info
 from .waypoints import WaypointWalk, load_walk, waypoint_window_set
 from .windows import WindowSet, concat_window_sets, window_set
 
@@ -39,8 +39,9 @@ class Sources:
 
 
 def find_sources(paths: list[str | os.PathLike], rate_hz: float = 200.0, progress: bool | None = None) -> Sources:
-    """Read every RoNIN sequence folder and every Android log below ``paths``; unusable walks are skipped
-    (with their reason), a path with nothing usable raises :class:`DataSourceError`."""
+    """Read every RoNIN sequence folder and every Android log below ``paths``, at the model's ``rate_hz``
+    (sequences recorded at another rate are resampled, and said so). Unusable walks and IMU-only sequences
+    are skipped with their reason; a path with nothing usable raises :class:`DataSourceError`."""
     found = Sources()
     for root in map(Path, paths):
         if not root.exists():
@@ -49,18 +50,28 @@ def find_sources(paths: list[str | os.PathLike], rate_hz: float = 200.0, progres
         logs = find_android_logs(root)
         if not seq_dirs and not logs:
             raise DataSourceError(f"{root}: no RoNIN sequence folders and no Android sensor logs found")
-        found.sequences += [load_sequence(d) for d in seq_dirs]
-        walks_before = len(found.walks)
+        usable_before = len(found)
+        last_reason = "IMU-only sequences (no pose group, no targets)"
+        for folder in seq_dirs:
+            seq = load_sequence(folder, require_gt=False)
+            if not seq.has_gt:
+                info(f"{seq.name}: left out of training: an IMU-only sequence (no pose group, no targets)")
+                continue
+            seq = conform_rate(seq, rate_hz)
+            if seq.resampled_from_hz is not None:
+                info(f"{seq.name}: recorded at {seq.resampled_from_hz:.4g} Hz, resampled to {rate_hz:g} Hz")
+            found.sequences.append(seq)
         bar = Progress(len(logs), f"reading {root.name}", enabled=progress)
         for path in logs:
             try:
                 found.walks.append(load_walk(path, rate_hz, group=str(path.parent)))
             except RecordingError as exc:
                 found.skipped.append((str(path), str(exc)))
+                last_reason = str(exc)
             bar.update(1)
         bar.close()
-        if not seq_dirs and len(found.walks) == walks_before:
-            raise DataSourceError(f"{root}: none of its {len(logs)} logs is usable ({found.skipped[-1][1]})")
+        if len(found) == usable_before:
+            raise DataSourceError(f"{root}: nothing to train on ({last_reason})")
     return found
 
 
