@@ -610,7 +610,7 @@ def reckon_offline(model_path, t, gyro, accel, game_rv, *, step: Optional[int] =
     info = read_model_info(session, window=window, step=step, sample_rate_hz=sample_rate_hz)
     W, S, rate = info.window, info.step, info.sample_rate_hz
     stats = ReckonerStats()
-    X, ts = _segment_windows(grid_segments(t, gyro, accel, game_rv, rate, rotor=rotor, max_gap_s=max_gap_s,
+    X, ts = segment_windows(grid_segments(t, gyro, accel, game_rv, rate, rotor=rotor, max_gap_s=max_gap_s,
                                            quat_norm_tol=quat_norm_tol, stats=stats), W, S)
     if X.shape[0]:
         V = run_windows(session, X, info, max_batch=max_batch, min_batch=2)
@@ -691,11 +691,11 @@ def model_windows(rec, window: int = 200, step: int = 10, rate_hz: float = 200.0
     t_end (M,))``, ``t_end`` the time of each window's last grid sample (where the reckoner stamps the
     position it integrates). Windows start a new count after every gap, as in the reckoner.
     """
-    return _segment_windows(grid_segments(rec.t, rec.gyro, rec.accel, rec.game_rv, rate_hz, rotor=rec.rotor,
+    return segment_windows(grid_segments(rec.t, rec.gyro, rec.accel, rec.game_rv, rate_hz, rotor=rec.rotor,
                                           max_gap_s=max_gap_s, quat_norm_tol=quat_norm_tol), window, step)
 
 
-def _segment_windows(segments, window: int, step: int) -> Tuple[np.ndarray, np.ndarray]:
+def segment_windows(segments, window: int, step: int) -> Tuple[np.ndarray, np.ndarray]:
     """Float32 windows ``(M, 6, window)`` every ``step`` grid samples of each segment, and their end times."""
     windows, stamps = [], []
     for tg, F in segments:
