@@ -21,7 +21,7 @@ from tinyio_export import TinyIO, TinyIOConfig, load_checkpoint, save_checkpoint
 from tinyio_export.cli import main
 from tinyio_export.export import ExportInputError, exit_code, export_artifacts, load_runner
 from tinyio_export.export import runners as runners_mod
-from tinyio_export.export.manifest import ARTIFACTS, load_reference, read_manifest
+from tinyio_export.export.manifest import ARTIFACTS, artifact_path, load_reference, read_manifest, slot
 from tinyio_export.export.onnx import METADATA_KEYS
 from tinyio_export.export.torchscript import read_extra_metadata
 from tinyio_export.nets import config_to_dict
@@ -50,6 +50,20 @@ def small_export():
     out = root / "out"
     manifest = export_artifacts(ckpt, out, calib_dir=data, ate_fn=fake_ate, progress=False, latency_runs=30)
     return root, ckpt, data, out, manifest
+
+
+@functools.lru_cache(maxsize=None)
+def small_rresnet_export():
+    """(root, checkpoint path, out dir, manifest) of one export of a small random-weight R-ResNet (every format)."""
+    from tinyio_export import RResNet, RResNetConfig
+
+    root = Path(tempfile.mkdtemp(prefix="tinyio-export-rresnet-test-"))
+    atexit.register(shutil.rmtree, root, True)
+    model = RResNet(RResNetConfig(base_width=8, group_sizes=(1, 1), head_transition=4, head_fc=8))
+    ckpt = save_checkpoint(root / "rresnet.pt", randomize_batchnorm(model, seed=1).eval())
+    out = root / "out"
+    manifest = export_artifacts(ckpt, out, ate_fn=fake_ate, progress=False, latency_runs=10)
+    return root, ckpt, out, manifest
 
 
 @pytest.fixture(scope="module")
@@ -87,13 +101,51 @@ def test_every_format_is_written_and_listed(exported):
         assert path.is_file() and a["sha256"] == file_sha256(path) and a["size_bytes"] == path.stat().st_size
         for key in ("format", "runtime", "runtime_version", "precision", "batch", "tolerance", "export_check"):
             assert key in a, (a["name"], key)
-        assert {k: a[k] for k in ("path", "format", "runtime", "precision", "batch")} == ARTIFACTS[a["name"]]
+        assert {k: a[k] for k in ("path", "format", "runtime", "precision", "batch")} == slot(a["name"], "tinyio")
         assert a["export_check"]["passed"] is True
         if a["format"] in ("onnx", "ort"):
             assert a["opset"] == 18
     assert (out / "tinyio.required_operators.config").is_file() and (out / "reference_inputs.npz").is_file()
     leftovers = [p.name for p in out.iterdir() if p.name.startswith(".") or p.suffix == ".tmp"]
     assert leftovers == [] and not list(root.glob(".out.*"))
+
+
+def test_file_names_follow_the_architecture():
+    from tinyio_export.export.manifest import STEMS, arch_named_by, artifact_stem, operator_config_path
+    from tinyio_export.nets import ARCHS
+
+    assert set(STEMS) == set(ARCHS)  # every architecture the exporter can load has its own file names
+    names = {name: artifact_path(name, "tinyio") for name in ARTIFACTS}
+    assert names == {"onnx": "tinyio.onnx", "ort": "tinyio.ort", "torchscript": "tinyio.pt", "lite": "tinyio.ptl",
+                     "mobile": "tinyio.mobile.onnx", "int8": "tinyio.int8.onnx", "fp16": "tinyio.fp16.onnx",
+                     "executorch": "tinyio.pte"}
+    assert {name: artifact_path(name, "r-resnet") for name in ARTIFACTS} == {
+        name: "rresnet" + path[len("tinyio"):] for name, path in names.items()}
+    assert operator_config_path("tinyio") == "tinyio.required_operators.config"
+    assert operator_config_path("r-resnet") == "rresnet.required_operators.config"
+    assert slot("int8", "r-resnet") == {"path": "rresnet.int8.onnx", "format": "onnx", "runtime": "onnxruntime",
+                                        "precision": "int8", "batch": "dynamic"}
+    assert [arch_named_by(p) for p in ("tinyio.onnx", "sub/rresnet.int8.onnx", "model.onnx")] == [
+        "tinyio", "r-resnet", None]
+    with pytest.raises(ValueError, match="no artifact names for architecture 'ronin'"):
+        artifact_stem("ronin")
+
+
+def test_an_rresnet_export_writes_rresnet_files_only():
+    root, ckpt, out, manifest = small_rresnet_export()
+    assert manifest["failed"] == [] and exit_code(manifest) == 0
+    assert manifest["source_checkpoint"]["arch"] == "r-resnet"
+    names = [a["name"] for a in manifest["artifacts"]]
+    assert names[:7] == ["onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16"]
+    for a in manifest["artifacts"]:
+        assert {k: a[k] for k in ("path", "format", "runtime", "precision", "batch")} == slot(a["name"], "r-resnet")
+    written = sorted(p.name for p in out.iterdir())
+    assert not [n for n in written if n.startswith("tinyio")], written
+    models = {n for n in written if n not in ("manifest.json", "reference_inputs.npz")}
+    assert models == {a["path"] for a in manifest["artifacts"]} | {"rresnet.required_operators.config"}
+    assert {f["path"] for f in manifest["files"]} == {"reference_inputs.npz", "rresnet.required_operators.config"}
+    assert _entry(manifest, "ort")["required_operators_config"] == "rresnet.required_operators.config"
+    assert "# - rresnet.ort" in (out / "rresnet.required_operators.config").read_text()
 
 
 def test_numeric_checks_and_tolerances(exported):
@@ -121,7 +173,7 @@ def test_onnx_contract_and_metadata(exported):
     _, ckpt, _, out, manifest = exported
     sha = load_checkpoint(ckpt).sha256
     for name in ONNX_FILES:
-        model = onnx.load(str(out / ARTIFACTS[name]["path"]))
+        model = onnx.load(str(out / artifact_path(name, "tinyio")))
         onnx.checker.check_model(model, full_check=True)
         assert [(o.domain, o.version) for o in model.opset_import if o.domain in ("", "ai.onnx")] == [("", 18)]
         inp, outp = model.graph.input[0], model.graph.output[0]
@@ -146,7 +198,7 @@ def test_the_runtime_reads_the_files(exported):
 
     out = exported[3]
     for name, batch in (("onnx", None), ("mobile", 1), ("int8", None), ("fp16", None)):
-        info = read_model_info(load_session(out / ARTIFACTS[name]["path"]))
+        info = read_model_info(load_session(out / artifact_path(name, "tinyio")))
         assert (info.window, info.step, info.sample_rate_hz, info.batch) == (200, 10, 200.0, batch)
 
 

@@ -212,6 +212,59 @@ def test_deleted_artifact_fails(exported, tmp_path, capsys):
     assert cases["file"].find("failure") is not None and cases["tensors"].find("skipped") is not None
 
 
+def _rename_stem(directory: Path, manifest: dict, old: str, new: str) -> None:
+    """Rename every `old.*` file of an export folder to `new.*`, the manifest's paths and hashes following."""
+    for path in sorted(directory.glob(f"{old}.*")):
+        path.rename(directory / (new + path.name[len(old):]))
+    for item in manifest["artifacts"] + manifest["files"]:
+        if item["path"].startswith(old + "."):
+            item["path"] = new + item["path"][len(old):]
+    for entry in manifest["artifacts"]:
+        if "required_operators_config" in entry:
+            entry["required_operators_config"] = new + entry["required_operators_config"][len(old):]
+    _write_manifest(directory, manifest)
+
+
+def test_an_rresnet_export_passes_with_rresnet_names(heldout):
+    from test_export import small_rresnet_export
+
+    _, ckpt, out, manifest = small_rresnet_export()
+    report = verify(ckpt, out, data=heldout, budget=False, **FAST)
+    assert report.passed, report.failures()
+    checked = {a.name: a for a in report.artifacts}
+    for entry in manifest["artifacts"]:
+        assert entry["path"].startswith("rresnet.") and checked[entry["name"]].check("contents").status != "failed"
+    assert checked["folder"].check("files").status == "passed"
+
+
+def test_files_renamed_to_the_other_architectures_stem_fail(heldout, exported, tmp_path, capsys):
+    from test_export import small_rresnet_export
+
+    _, ckpt, src, manifest = small_rresnet_export()
+    art = tmp_path / "rresnet-as-tinyio"
+    shutil.copytree(src, art)
+    manifest = json.loads(json.dumps(manifest))
+    _rename_stem(art, manifest, "rresnet", "tinyio")
+    code, text, _ = _run(capsys, ckpt, art, *CLI_FAST)
+    assert code == 1, text
+    for entry in manifest["artifacts"]:
+        if entry["name"] == "executorch":
+            continue
+        line = (f"{entry['name']} contents: {entry['path']}: named for tinyio, but the manifest's architecture is "
+                f"r-resnet (its {entry['name']} file is rresnet{entry['path'][len('tinyio'):]})")
+        assert line in text, (entry["name"], text)
+    assert "its operator config tinyio.required_operators.config is not the r-resnet export's" in text
+    # and the other way round: a TinyIO export's files named rresnet.*
+    tiny_ckpt, _, _ = exported
+    art, manifest = _copy(exported, tmp_path / "tinyio-as-rresnet", only=("onnx",))
+    _rename_stem(art, manifest, "tinyio", "rresnet")
+    report = verify(tiny_ckpt, art, data=heldout, budget=False, require="onnx", **FAST)
+    contents = next(a for a in report.artifacts if a.name == "onnx").check("contents")
+    assert not report.passed and contents.status == "failed"
+    assert contents.message == ("rresnet.onnx: named for r-resnet, but the manifest's architecture is tinyio "
+                                "(its onnx file is tinyio.onnx)")
+
+
 def test_checkpoint_of_another_config_fails(exported, tmp_path, capsys):
     _, out, _ = exported
     other = _checkpoint(tmp_path / "other.pt", OTHER)

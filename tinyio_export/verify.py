@@ -811,22 +811,18 @@ def _folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResu
 
 
 def _contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any]) -> Check:
-    """Precision, input shape and graph form read from the file, against its manifest entry and its slot."""
+    """Precision, input shape and graph form read from the file, against its manifest entry and its slot.
+
+    The slot is the exporter's for the manifest's architecture (`source_checkpoint.arch`, else the
+    checkpoint's), file name included: `rresnet.*` in a TinyIO manifest, or `tinyio.*` in an R-ResNet one, fails.
+    """
     from .artifact_contents import identity_problems, read_contents
-    from .export.manifest import ARTIFACTS
 
     path = directory / entry["path"]
     if not path.is_file():
         return Check("contents", "skipped", "not read: artifact file missing")
-    slot = ARTIFACTS.get(entry["name"])
-    problems = []
-    if slot is None:
-        problems.append(f"{entry['name']!r} is not a slot of the exporter ({', '.join(ARTIFACTS)})")
-    else:
-        differ = [k for k in ("path", "format", "runtime", "precision", "batch") if entry.get(k) != slot[k]]
-        if differ:
-            problems.append("the manifest entry differs from the slot's " + ", ".join(
-                f"{k} ({entry.get(k)!r} vs {slot[k]!r})" for k in differ))
+    arch = manifest["source_checkpoint"].get("arch") or config.arch
+    slot, problems = _slot_problems(entry, arch)
     try:
         facts = read_contents(path, entry["runtime"])
     except Exception as exc:  # not the format it claims to be
@@ -839,6 +835,32 @@ def _contents_check(entry: Mapping[str, Any], directory: Path, config: Any, mani
         return Check("contents", "skipped", facts.get("reason", "not read"), details)
     shape = f"batch {facts.get('batch', '?')}, window {facts.get('window', '?')}"
     return Check("contents", "passed", f"{facts['precision']}, {shape} as the slot and the manifest say", details)
+
+
+def _slot_problems(entry: Mapping[str, Any], arch: str) -> tuple[dict[str, Any] | None, list[str]]:
+    """The exporter's slot for `entry` in an `arch` export, and how the entry differs from it (one line each)."""
+    from .export.manifest import ARTIFACTS, arch_named_by, operator_config_path, slot as slot_of
+
+    if entry["name"] not in ARTIFACTS:
+        return None, [f"{entry['name']!r} is not a slot of the exporter ({', '.join(ARTIFACTS)})"]
+    try:
+        slot = slot_of(entry["name"], arch)
+    except ValueError as exc:  # an architecture the exporter has no file names for
+        return None, [f"manifest source_checkpoint.arch: {exc}"]
+    problems = []
+    named_for = arch_named_by(entry["path"])
+    if entry["path"] != slot["path"] and named_for not in (None, arch):
+        problems.append(f"named for {named_for}, but the manifest's architecture is {arch} "
+                        f"(its {entry['name']} file is {slot['path']})")
+    differ = [k for k in ("path", "format", "runtime", "precision", "batch") if entry.get(k) != slot[k]
+              and not (k == "path" and problems)]
+    if differ:
+        problems.append("the manifest entry differs from the slot's " + ", ".join(
+            f"{k} ({entry.get(k)!r} vs {slot[k]!r})" for k in differ))
+    config_name = entry.get("required_operators_config")
+    if entry["name"] == "ort" and config_name is not None and config_name != operator_config_path(arch):
+        problems.append(f"its operator config {config_name} is not the {arch} export's {operator_config_path(arch)}")
+    return slot, problems
 
 
 def _guarded(name: str, fn: Callable[[], Check]) -> Check:

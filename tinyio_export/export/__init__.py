@@ -22,9 +22,10 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..writes import check_free_space, guarded_output, is_write_error
-from .manifest import ARTIFACTS, FORMATS, INT8_ATE_CHANGE_PCT, INT8_TOLERANCE_FACTOR, TOLERANCE, parse_formats
+from .manifest import (ARTIFACTS, FORMATS, INT8_ATE_CHANGE_PCT, INT8_TOLERANCE_FACTOR, TOLERANCE, artifact_path,
+                       operator_config_path, parse_formats, slot)
 
-__all__ = ["export_artifacts", "exit_code", "ExportInputError", "FORMATS", "ARTIFACTS", "load_runner"]
+__all__ = ["export_artifacts", "exit_code", "ExportInputError", "FORMATS", "ARTIFACTS", "artifact_path", "load_runner"]
 
 
 # int8's median / p90 bounds: this x the file's own figures at export. Quantiles of a few hundred windows move
@@ -201,7 +202,7 @@ def _export_locked(ckpt: Any, out: Path, wanted: list[str], explicit: bool, *, c
                    heldout_dir=heldout_dir, latency_runs=latency_runs, max_excluded=max_excluded)
         shutil.rmtree(work, ignore_errors=True)
         if "onnx" not in wanted:
-            (staging / ARTIFACTS["onnx"]["path"]).unlink(missing_ok=True)
+            (staging / artifact_path("onnx", config.arch)).unlink(missing_ok=True)
         manifest["files"] = mf.folder_files(staging, manifest)
         mf.write_manifest(staging, manifest)
         _swap_in(staging, out)
@@ -221,11 +222,16 @@ class _Exporter:
         self.staging, self.work, self.deploy, self.ckpt = staging, work, deploy, ckpt
         self.ref_x, self.ref_y, self.manifest = ref_x, ref_y, manifest
         self.progress, self.explicit = progress, explicit
+        self.arch = deploy.config.arch
         self.meta = {p: build_metadata(deploy.config, ckpt.sha256, p) for p in ("fp32", "fp16", "int8")}
         self.base_onnx_error: str | None = None
         self.traced = None
 
     # ------------------------------------------------------------------------------------ helpers
+    def _path(self, name: str) -> Path:
+        """Where format `name` is staged: its file name follows the architecture (manifest.artifact_path)."""
+        return self.staging / artifact_path(name, self.arch)
+
     def _say(self, message: str) -> None:
         if self.progress:
             from ..console import info
@@ -236,7 +242,7 @@ class _Exporter:
         from .manifest import max_diffs
         from .runners import load_runner
 
-        run = load_runner({"name": name, **ARTIFACTS[name]}, self.staging)
+        run = load_runner({"name": name, **slot(name, self.arch)}, self.staging)
         return max_diffs(run(self.ref_x), self.ref_y)
 
     def _fixed_check(self, name: str) -> tuple[dict, dict]:
@@ -259,10 +265,10 @@ class _Exporter:
     def _entry(self, name: str, check: dict, tolerance: dict, seconds: float, **extra: Any) -> dict:
         from .manifest import artifact_entry
 
-        fixed = ARTIFACTS[name]
         opset = extra.pop("opset", None)
-        return artifact_entry(name, self.staging, runtime_version=extra.pop("runtime_version", None) or self._versions(fixed["runtime"]),
-                              tolerance=tolerance, check=check, opset=opset, export_seconds=round(seconds, 2), **extra)
+        version = extra.pop("runtime_version", None) or self._versions(ARTIFACTS[name]["runtime"])
+        return artifact_entry(name, self.staging, arch=self.arch, runtime_version=version, tolerance=tolerance,
+                              check=check, opset=opset, export_seconds=round(seconds, 2), **extra)
 
     def _attempt(self, name: str, fn: Callable[[], dict]) -> None:
         """Run one format's step; record its entry, or the failure/skip, never raising (but Ctrl-C)."""
@@ -285,7 +291,7 @@ class _Exporter:
             entry = {"name": name, "error": str(exc) if kind != "error" else _first_line(exc), "kind": kind}
             entry.update(getattr(exc, "details", {}))
             self.manifest["failed"].append(entry)
-            (self.staging / ARTIFACTS[name]["path"]).unlink(missing_ok=True)
+            self._path(name).unlink(missing_ok=True)
             if self.progress:
                 console.info(f"  {name} failed: {entry['error']}")
 
@@ -296,7 +302,7 @@ class _Exporter:
             self._attempt("onnx", self._onnx)
             if not any(a["name"] == "onnx" for a in self.manifest["artifacts"]):
                 cause = next((f["error"] for f in self.manifest["failed"] if f["name"] == "onnx"), "")
-                self.base_onnx_error = f"needs tinyio.onnx, whose export failed ({cause})"
+                self.base_onnx_error = f"needs {self._path('onnx').name}, whose export failed ({cause})"
                 if "onnx" not in wanted:  # report the base failure under the formats that needed it
                     self.manifest["failed"] = [f for f in self.manifest["failed"] if f["name"] != "onnx"]
             elif "onnx" not in wanted:
@@ -326,12 +332,12 @@ class _Exporter:
     def _needs_onnx(self) -> Path:
         if self.base_onnx_error:
             raise RuntimeError(self.base_onnx_error)
-        return self.staging / ARTIFACTS["onnx"]["path"]
+        return self._path("onnx")
 
     def _onnx(self) -> dict:
         from .onnx import export_onnx
 
-        report = export_onnx(self.deploy, self.staging / ARTIFACTS["onnx"]["path"], self.meta["fp32"],
+        report = export_onnx(self.deploy, self._path("onnx"), self.meta["fp32"],
                              self.ref_x[:8], self.work)
         check, tol = self._fixed_check("onnx")
         opset = report.pop("opset")
@@ -343,8 +349,8 @@ class _Exporter:
         from .ort import export_ort
 
         src = self._needs_onnx()
-        config = self.staging / "tinyio.required_operators.config"
-        report = export_ort(src, self.staging / ARTIFACTS["ort"]["path"], config)
+        config = self.staging / operator_config_path(self.arch)
+        report = export_ort(src, self._path("ort"), config)
         check, tol = self._fixed_check("ort")
         return {"check": check, "tolerance": tol, "opset": OPSET, "required_operators_config": config.name,
                 "ort_conversion": report, "_detail": f"max diff {check['max_abs_diff']:.2g}"}
@@ -361,7 +367,7 @@ class _Exporter:
     def _torchscript(self) -> dict:
         from .torchscript import save_torchscript
 
-        report = save_torchscript(self._trace(), self.staging / ARTIFACTS["torchscript"]["path"], self.meta["fp32"])
+        report = save_torchscript(self._trace(), self._path("torchscript"), self.meta["fp32"])
         report["warnings"] = self.trace_warnings + report["warnings"]
         check, tol = self._fixed_check("torchscript")
         return {"check": check, "tolerance": tol, "deprecated": "torch.jit (TorchScript) is deprecated upstream",
@@ -370,7 +376,7 @@ class _Exporter:
     def _lite(self) -> dict:
         from .torchscript import export_lite
 
-        report = export_lite(self._trace(), self.staging / ARTIFACTS["lite"]["path"], self.meta["fp32"])
+        report = export_lite(self._trace(), self._path("lite"), self.meta["fp32"])
         check, tol = self._fixed_check("lite")
         return {"check": check, "tolerance": tol, "deprecated": "the lite interpreter is deprecated upstream (ExecuTorch replaces it)",
                 "lite_export": report, "_detail": f"max diff {check['max_abs_diff']:.2g}"}
@@ -378,7 +384,7 @@ class _Exporter:
     def _mobile(self) -> dict:
         from .mobile import export_mobile
 
-        report = export_mobile(self.deploy, self.staging / ARTIFACTS["mobile"]["path"], self.meta["fp32"],
+        report = export_mobile(self.deploy, self._path("mobile"), self.meta["fp32"],
                                self.ref_x[:8], self.work)
         check, tol = self._fixed_check("mobile")
         usability = report.pop("mobile_usability")
@@ -410,7 +416,7 @@ class _Exporter:
         source = self.work / "int8_source.onnx"
         source_report = export_onnx(self.deploy, source, self.meta["fp32"], self.ref_x[:8], self.work,
                                     graph_form="cpu-int8")
-        report = quantize_int8(source, self.staging / ARTIFACTS["int8"]["path"], calib_windows, ate_fn=ate_fn,
+        report = quantize_int8(source, self._path("int8"), calib_windows, ate_fn=ate_fn,
                                workdir=self.work / "int8", metadata=self.meta["int8"], latency_runs=latency_runs,
                                max_excluded=max_excluded, tolerance_pct=INT8_ATE_CHANGE_PCT, reference_path=src,
                                log=self._say)
@@ -433,7 +439,7 @@ class _Exporter:
         x = np.concatenate(basis)
         with torch.no_grad():
             want = np.concatenate([self.ckpt.model(torch.from_numpy(x[i:i + 256])).numpy() for i in range(0, len(x), 256)])
-        run = load_runner({"name": "int8", **ARTIFACTS["int8"]}, self.staging)
+        run = load_runner({"name": "int8", **slot("int8", self.arch)}, self.staging)
         y = run(x)
         wide = max_diffs(y, want)
         measured = max(check["max_abs_diff"], wide["max_abs_diff"])
@@ -474,7 +480,7 @@ class _Exporter:
         source = self.work / "fp16_source.onnx"
         source_report = export_onnx(self.deploy, source, self.meta["fp32"], self.ref_x[:8], self.work,
                                     graph_form="cpu-conv1d")
-        report = convert_fp16(source, self.staging / ARTIFACTS["fp16"]["path"], self.meta["fp16"])
+        report = convert_fp16(source, self._path("fp16"), self.meta["fp16"])
         report["source_graph_form"] = source_report["graph_form"]
         check, tol = self._fixed_check("fp16")
         return {"check": check, "tolerance": tol, "opset": report.pop("opset", OPSET), "fp16_conversion": report,
@@ -484,7 +490,7 @@ class _Exporter:
         from .executorch import executorch_version, export_executorch
 
         version = executorch_version()  # ToolMissing -> skipped
-        report = export_executorch(self.deploy, self.staging / ARTIFACTS["executorch"]["path"], self.ref_x)
+        report = export_executorch(self.deploy, self._path("executorch"), self.ref_x)
         check, tol = self._fixed_check("executorch")
         return {"check": check, "tolerance": tol, "runtime_version": version, "executorch_export": report,
                 "_detail": f"max diff {check['max_abs_diff']:.2g}"}

@@ -25,7 +25,8 @@ def executorch_version() -> str:
         import executorch  # noqa: F401
     except Exception as exc:  # ImportError, or a broken install
         raise ToolMissing(f"executorch is not installed ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
-                          "install it with `pip install executorch` (or the `executorch` extra) to write tinyio.pte") from None
+                          "install it with `pip install executorch` (or the `executorch` extra) to write the .pte"
+                          ) from None
     try:
         from importlib.metadata import version
 
