@@ -59,11 +59,13 @@ def torch_runner(path: Path, threads: int, lite: bool):
 
 def export_reference_models(workdir: Path, checkpoint: str | None) -> dict[str, Path]:
     """R-ResNet (deploy form, BN folded) and TinyIO's unfused training form, through the same ONNX exporter
-    (the same CPU graph form as tinyio.onnx); and the deploy model in the plain graph form (as torch traces
-    it), to show what the graph form buys."""
+    (the same CPU graph form as the export's onnx file); and the deploy model in the plain graph form (as torch
+    traces it), to show what the graph form buys. Each in its own folder of `workdir`, under the file name the
+    exporter gives its architecture (rresnet.onnx, tinyio.onnx)."""
     import torch
 
     from tinyio_export import RResNet, TinyIO, load_checkpoint, reparameterize
+    from tinyio_export.export.manifest import artifact_path
     from tinyio_export.export.onnx import build_metadata, export_onnx
 
     torch.manual_seed(0)
@@ -73,7 +75,9 @@ def export_reference_models(workdir: Path, checkpoint: str | None) -> dict[str, 
     for name, model, form in (("r-resnet (deploy form)", reparameterize(RResNet().eval()), "cpu"),
                               ("tinyio train form (unfused)", trained, "cpu"),
                               ("tinyio deploy, plain graph", reparameterize(trained), "plain")):
-        path = workdir / (name.replace(" ", "_").replace(",", "").replace("(", "").replace(")", "") + ".onnx")
+        folder = workdir / name.replace(" ", "_").replace(",", "").replace("(", "").replace(")", "")
+        folder.mkdir()
+        path = folder / artifact_path("onnx", model.config.arch)
         export_onnx(model, path, build_metadata(model.config, None), probe, workdir, graph_form=form)
         out[name] = path
     return out
