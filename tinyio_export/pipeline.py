@@ -144,11 +144,11 @@ def deploy(
         if out.exists() and any(out.iterdir()) and not force:
             raise FileExistsError(17, "output folder exists and is not empty (pass --force to replace it)", str(out))
         return _deploy(checkpoint, out, data=data, calib=calib, formats=formats, replay_seconds=replay_seconds,
-                       check_seconds=check_seconds)
+                       check_seconds=check_seconds, window=window)
 
 
 def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Sequence[str] | None,
-            replay_seconds: float, check_seconds: float) -> dict[str, Any]:
+            replay_seconds: float, check_seconds: float, window: int | None) -> dict[str, Any]:
     import torch
 
     from .budget import load_budget
