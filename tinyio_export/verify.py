@@ -6,7 +6,8 @@ For a checkpoint and an export folder (its manifest.json), checked in this order
 * per artifact of the manifest, each run in its own runtime (`export.runners.load_runner`):
   1. **file**: the file exists and its sha256 equals the manifest's (a file changed after export fails);
   1b. **contents**: precision, input shape and graph form read from the file (`artifact_contents`) match the
-     manifest entry and the exporter's slot;
+     manifest entry and the exporter's slot, whose file name follows the manifest's architecture (tinyio.*,
+     rresnet.*);
   2. **tensors**: velocities on a fixed, seeded input set against the checkpoint's model in eval mode, in
      float32 (what is judged) and float64 (reported, to tell export error from float32 rounding). The
      set: windows of real sequences (seeded sample plus the windows holding each channel's extremes) and
