@@ -84,3 +84,23 @@ def test_markdown_tables_keep_their_columns_and_skipped_formats_are_named(tmp_pa
     assert header.replace("\\|", "").count("|") == row.replace("\\|", "").count("|") == len(ARTIFACT_HEADERS) + 1
     assert "executorch: executorch is not installed" in md
     assert "executorch is not installed" in (tmp_path / "report.html").read_text()
+
+
+def test_an_rresnet_deploy_writes_and_reports_rresnet_files(deployed, capsys):
+    """The deploy job on an R-ResNet checkpoint: its files are rresnet.*, verified, replayed and named in the report."""
+    from tinyio_export import RResNet, RResNetConfig
+
+    root = deployed[0]
+    model = RResNet(RResNetConfig(base_width=8, group_sizes=(1, 1), head_transition=4, head_fc=8))
+    ckpt = save_checkpoint(root / "rresnet.pt", randomize_batchnorm(model, seed=1).eval())
+    out = root / "out-rresnet"
+    code = main(["deploy", str(ckpt), "--out", str(out), "--data", str(root / "heldout"), "--calib",
+                 str(root / "calib"), "--formats", "onnx,int8", "--replay-seconds", "10", "--check-seconds", "20",
+                 "--json"])
+    capsys.readouterr()
+    assert code == 0
+    files = sorted(p.name for p in out.iterdir())
+    assert "rresnet.onnx" in files and "rresnet.int8.onnx" in files
+    assert not [n for n in files if n.startswith("tinyio")], files
+    markdown = (out / "report.md").read_text()
+    assert "rresnet.onnx" in markdown and "rresnet.int8.onnx" in markdown and "tinyio.onnx" not in markdown
