@@ -44,6 +44,7 @@ def small_export():
 
     root = Path(tempfile.mkdtemp(prefix="tinyio-export-test-"))
     atexit.register(shutil.rmtree, root, True)
+    torch.manual_seed(0)  # one set of weights every session, so a failure can be reproduced
     ckpt = save_checkpoint(root / "small.pt", randomize_batchnorm(TinyIO(SMALL), seed=3).eval())
     data = root / "data"
     simulate_dataset(data, sequences=2, minutes=1, seed=0)

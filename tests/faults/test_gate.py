@@ -46,7 +46,7 @@ def test_a_looser_tolerance_is_ignored_and_said_so(tmp_path, capsys):
     model = onnx.load(str(path))
     weight = next(i for i in model.graph.initializer if len(i.dims) >= 3)
     array = numpy_helper.to_array(weight).copy()
-    array.flat[0] += 1.0
+    array += 0.5  # every tap of one conv: a change far above 1e-4 whatever the small model's random weights
     weight.CopyFrom(numpy_helper.from_array(array, weight.name))
     onnx.save(model, str(path))
     entry(manifest, "onnx").update(sha256=file_sha256(path), size_bytes=path.stat().st_size,
