@@ -58,7 +58,7 @@ def test_greedy_exclusion_meets_the_criterion(setup):
     out = setup["work"] / "int8.onnx"
     report = quantize_int8(setup["onnx"], out, setup["windows"], ate_fn=ate_fn, workdir=setup["work"] / "a",
                            metadata=setup["meta"], latency_runs=15, max_excluded=None)
-    assert report["criterion"] == {"ate_change_pct_max": 5.0, "met": True}
+    assert report["criterion"] == {"ate_change_pct_max": 5.0, "two_sided": True, "tensor_ceiling_fraction": 0.8, "met": True}
     assert report["int8_ate"] <= 1.05 and _quantized_convs(out) <= 5
     assert report["excluded_nodes"] and report["exclusion_steps"][-1]["excluded"] == len(report["excluded_nodes"])
     assert [s["excluded"] for s in report["exclusion_steps"]] == sorted(s["excluded"] for s in report["exclusion_steps"])

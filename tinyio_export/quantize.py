@@ -401,6 +401,30 @@ def _change_pct(value: float, reference: float) -> float:
     return (value - reference) / reference * 100.0 if reference else (0.0 if value == reference else float("inf"))
 
 
+INT8_SEARCH_MARGIN = 0.8  # the search aims below verify's tensor ceilings: verify measures on other windows
+
+
+def _int8_criterion(reference_path: Path, windows: np.ndarray, float_ate: float,
+                    tolerance_pct: float) -> Callable[[Path, float], bool]:
+    """`meets(path, ate)`: |ATE change| within `tolerance_pct` and the per-window output error on (up to 256 of)
+    `windows` below `INT8_SEARCH_MARGIN` x the project's int8 ceilings (verify_rules), against the fp32 file."""
+    from tinyio_runtime.model import load_session, run_windows
+
+    from .verify_rules import int8_error_figures, project_bounds, typical_speed
+
+    x = windows[np.linspace(0, len(windows) - 1, min(256, len(windows))).round().astype(int)]
+    reference = np.asarray(run_windows(load_session(str(reference_path)), x), np.float64)
+    ceilings = project_bounds("int8", typical_speed(reference))
+
+    def meets(path: Path, ate: float) -> bool:
+        if not abs(_change_pct(ate, float_ate)) <= tolerance_pct:
+            return False
+        figures = int8_error_figures(run_windows(load_session(str(path)), x), reference)
+        return all(figures[k] <= INT8_SEARCH_MARGIN * ceilings[k] for k in ("p50_abs", "p90_abs"))
+
+    return meets
+
+
 def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_fn: AteFn, workdir: Path,
                   metadata: Mapping[str, str], activation_types: Sequence[str] = ACTIVATION_TYPES,
                   methods: Sequence[str] = METHODS, tolerance_pct: float = 5.0, max_excluded: int | None = 64,
@@ -435,9 +459,10 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
     act_type = min(activation_types, key=lambda a: latency[a]["median_ms"])
     say(f"activation type {act_type}: " + ", ".join(f"{k} {v['median_ms']:.2f} ms" for k, v in latency.items()))
 
-    # 3. calibration method, by ATE
+    # 3. calibration method, by ATE: verify's rules are two-sided (a quantized file that moves the trajectory a
+    # lot either way is not the same model), and bound the per-window tensor error, so the search meets both
     float_ate = float(ate_fn(reference_path))
-    limit = float_ate * (1 + tolerance_pct / 100.0)
+    meets = _int8_criterion(reference_path, windows, float_ate, tolerance_pct)
     tried = []
     for method in methods:
         path = candidates[act_type] if method == "MinMax" else quantize_qdq(
@@ -450,7 +475,7 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
         if same:
             tried[-1]["note"] = f"the same quantized model as {same[0]} (identical calibration ranges)"
         say(f"{method}: ATE {value:.4f} m ({tried[-1]['ate_change_pct']:+.2f} %)")
-    best = min(tried, key=lambda t: t["ate"])
+    best = min(tried, key=lambda t: abs(t["ate"] - float_ate))
     method, current, current_ate = best["method"], best["path"], best["ate"]
 
     # 4. per-layer error of the best plain model
@@ -463,7 +488,7 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
     ranking = [row["node"] for row in layers]
     cap = len(ranking) if max_excluded is None else min(len(ranking), int(max_excluded))
     for count in [c for c in EXCLUSION_STEPS if c <= cap] + ([cap] if cap not in EXCLUSION_STEPS else []):
-        if current_ate <= limit:
+        if meets(current, current_ate):
             break
         excluded = ranking[:count]
         current = quantize_qdq(pre, workdir / f"int8-exclude-{count}.onnx", windows, activation_type=act_type,
@@ -471,7 +496,7 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
         current_ate = float(ate_fn(current))
         steps.append({"excluded": count, "ate": current_ate, "ate_change_pct": _change_pct(current_ate, float_ate)})
         say(f"{count} node(s) in float: ATE {current_ate:.4f} m ({steps[-1]['ate_change_pct']:+.2f} %)")
-    met = current_ate <= limit
+    met = meets(current, current_ate)
     report: dict[str, Any] = {
         "format": "QDQ", "weight_type": "QInt8", "per_channel": True, "reduce_range": False,
         "activation_type": act_type,
@@ -485,7 +510,8 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
         "methods": [{k: v for k, v in t.items() if k not in ("path", "sha256")} for t in tried],
         "float_ate": float_ate, "int8_ate": current_ate, "ate_change_pct": _change_pct(current_ate, float_ate),
         "ate_description": getattr(ate_fn, "description", getattr(ate_fn, "__name__", "caller-supplied ate_fn")),
-        "criterion": {"ate_change_pct_max": tolerance_pct, "met": met},
+        "criterion": {"ate_change_pct_max": tolerance_pct, "two_sided": True,
+                      "tensor_ceiling_fraction": INT8_SEARCH_MARGIN, "met": met},
         "excluded_nodes": excluded, "exclusion_steps": steps,
         "always_float": always_float_nodes(pre),
         "always_float_reason": ("nodes reading the raw IMU input (one uint8 scale cannot serve gyro rad/s and "
