@@ -52,8 +52,12 @@ def test_require_names_the_formats_a_subset_folder_holds(tmp_path, capsys):
     assert code == 0, out
     code, out, _ = verify_cli(capsys, ckpt, art)  # the default asks for every format the exporter always writes
     assert code == 1 and "required format fp16 is not in the manifest" in out
-    code, out, _ = verify_cli(capsys, ckpt, art, "--require", "executorch")  # skipped (not installed) = missing
-    assert code == 1 and "executorch export: required format not exported" in out
+    # required but absent: skipped at export (executorch not installed) or exported and then deleted (installed)
+    skipped = "executorch" in {s.get("name") for s in manifest.get("skipped", []) if isinstance(s, dict)}
+    code, out, _ = verify_cli(capsys, ckpt, art, "--require", "executorch")
+    assert code == 1
+    assert ("executorch export: required format not exported" if skipped
+            else "required format executorch is not in the manifest") in out, out
     code, _, err = verify_cli(capsys, ckpt, art, "--require", "onnx,tflite")
     one_line_error(code, err, "--require: unknown format(s) tflite")
 
