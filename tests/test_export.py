@@ -166,7 +166,8 @@ def test_numeric_checks_and_tolerances(exported):
     assert set(q["latency_ms"]) == {"fp32", "QUInt8", "QInt8"}
     assert q["activation_type"] == min(("QUInt8", "QInt8"), key=lambda t: q["latency_ms"][t])
     assert [m["method"] for m in q["methods"]] == ["MinMax", "Entropy", "Percentile"]
-    assert q["criterion"] == {"ate_change_pct_max": 5.0, "met": True} and q["excluded_nodes"] == []
+    assert q["criterion"] == {"ate_change_pct_max": 5.0, "two_sided": True, "tensor_ceiling_fraction": 0.8,
+                              "met": True} and q["excluded_nodes"] == []
     assert 0 < len(q["per_layer_errors"]) <= 10
 
 

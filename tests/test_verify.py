@@ -112,7 +112,11 @@ def test_clean_export_passes_every_check(exported, heldout):
     for name in names:
         art = checked[name]
         assert [c.name for c in art.checks] == ["file", "contents", "tensors", "trajectories"]
-        assert all(c.status == "passed" for c in art.checks), (name, [c.message for c in art.checks])
+        # a .pte's contents are not read (docs/ci.md): that check is skipped, named, never passed
+        uninspected = {"contents"} if art.runtime == "executorch" else set()
+        assert all(c.status == "passed" for c in art.checks if c.name not in uninspected), \
+            (name, [c.message for c in art.checks])
+        assert all(art.check(c).status == "skipped" and "not inspected" in art.check(c).message for c in uninspected)
         t = art.check("tensors").details
         assert t["windows"] >= 12 and t["edge_windows"] == 8
         assert "real_vs_fp64" in t and "real_vs_fp32" in t
