@@ -1,5 +1,5 @@
 """Fault class: the CSV reader knows its input (encoding, line ends, time unit) and streams it in blocks."""
-import subprocess
+from pathlib import Path
 import sys
 
 import numpy as np
@@ -9,6 +9,8 @@ from tinyio_runtime import io as rio
 from tinyio_runtime.io import RecordingError, read_csv_recording, write_recording_csv
 
 from reader_faults import walk
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
 
 
 @pytest.fixture
@@ -53,30 +55,16 @@ def test_blocks_give_the_same_recording(csv_file, monkeypatch):
     assert np.isnan(small.gyro[498, 0]) and not np.isnan(whole.gyro[498, 0])
 
 
-CHILD = """
-import sys
-from tinyio_runtime.io import read_csv_recording
-def status(key):  # kB; VmHWM is this process's peak RSS (getrusage's ru_maxrss survives exec from a big parent)
-    return int(next(ln for ln in open('/proc/self/status') if ln.startswith(key)).split()[1])
-before = status('VmRSS:')
-rec = read_csv_recording(sys.argv[1])
-after = status('VmHWM:')
-print((after - before) * 1024, sum({id(a): a.nbytes for a in (rec.t, rec.gyro, rec.accel, rec.game_rv, rec.gt_t, rec.gt_xy)}.values()))
-"""
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="reads /proc/self/status")
 def test_reading_memory_is_about_the_arrays_not_the_text(tmp_path):
     # 300k rows (34 MB of CSV): the whole-file reader grew RSS by 6.6x the arrays it returned, this one by 2.1x
     # (1.3x at 1e6 rows: one block of text and numbers is a fixed cost)
-    rng = np.random.default_rng(0)
-    rows = 300_000
-    block = rng.normal(size=(rows, 13))
-    block[:, 0] = np.arange(rows) / 200.0
+    from bench_csv_memory import measure, write_csv  # the benchmark's own writer and fresh-process measurement
+
     path = tmp_path / "big.csv"
-    np.savetxt(path, block, delimiter=",", fmt="%.9g", header="t,gx,gy,gz,ax,ay,az,qw,qx,qy,qz,gt_x,gt_y",
-               comments="")
-    del block
-    out = subprocess.run([sys.executable, "-c", CHILD, str(path)], check=True, capture_output=True, text=True)
-    grown, arrays = (int(v) for v in out.stdout.split())
+    write_csv(path, 300_000)
+    before_kb, peak_kb, arrays, _ = measure(path)
+    grown = (peak_kb - before_kb) * 1024
     assert grown < 3.0 * arrays, f"reading took {grown / 1e6:.0f} MB for {arrays / 1e6:.0f} MB of arrays"
