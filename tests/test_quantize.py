@@ -9,8 +9,8 @@ import pytest
 from tinyio_export.export.manifest import load_reference
 from tinyio_export.export.onnx import build_metadata, read_metadata
 from tinyio_export.export.runners import onnxruntime_runner
-from tinyio_export.quantize import (WindowReader, calibration_windows, convert_fp16, default_ate_fn, per_layer_errors,
-                                    pre_process, quantize_int8, quantize_qdq)
+from tinyio_export.quantize import (WindowReader, calibration_windows, convert_fp16, default_ate_fn, layer_groups,
+                                    per_layer_errors, pre_process, quantize_int8, quantize_qdq, search_fp16)
 
 from test_export import SMALL, small_export
 
@@ -198,6 +198,44 @@ def test_fp16(setup):
     assert report["opset"] == 18
     x, y = load_reference(setup["out"])
     assert np.abs(onnxruntime_runner(out)(x) - y).max() <= 1e-2
+
+
+def test_layer_groups_follow_the_models_blocks(setup):
+    groups = layer_groups(onnx.load(str(setup["onnx"])))
+    names = [g for g, _ in groups]
+    assert names[0] == "stem" and names[-1].startswith("head")
+    assert any(g.startswith("stages.0.") for g in names) and len(names) == len(set(names))  # contiguous, in order
+    nodes = [n for _, ns in groups for n in ns]
+    assert nodes == [n.name for n in onnx.load(str(setup["onnx"])).graph.node]  # every node once, in graph order
+
+
+def _float32_convs(path) -> int:
+    model = onnx.load(str(path))
+    weights = {i.name: i.data_type for i in model.graph.initializer}
+    return sum(1 for n in model.graph.node if n.op_type == "Conv" and weights.get(n.input[1]) == onnx.TensorProto.FLOAT)
+
+
+def test_fp16_search_keeps_leading_layers_in_float_until_the_bound_is_met(setup):
+    x, y = load_reference(setup["out"])
+    edge = np.zeros((0, 6, 200), np.float32)
+    meta = build_metadata(SMALL, "0" * 64, "fp16")
+    plain = setup["work"] / "fp16_plain.onnx"
+    convert_fp16(setup["onnx"], plain, meta)
+    plain_error = np.abs(onnxruntime_runner(plain)(x) - y).max()
+    out = setup["work"] / "fp16_search.onnx"
+    easy = search_fp16(setup["onnx"], out, meta, windows=x, reference=y, edge_windows=edge, edge_reference=edge[:, :2, 0],
+                       tolerance=1e-2)
+    assert easy["met"] and easy["float32_layers"] == [] and _float32_convs(out) == 0
+    # a bound the all-fp16 file misses: the search keeps layers in float32, the first one first
+    tight = float(plain_error) * 0.5
+    hard = search_fp16(setup["onnx"], out, meta, windows=x, reference=y, edge_windows=edge,
+                       edge_reference=edge[:, :2, 0], tolerance=tight)
+    assert hard["trials"][0]["max_abs"] > 0.8 * tight and len(hard["trials"]) > 1
+    if hard["float32_layers"]:
+        assert hard["float32_layers"][0] == "stem" and _float32_convs(out) >= 1
+    assert hard["met"] == (hard["max_abs"] <= 0.8 * tight)
+    assert hard["within_bound"] == (hard["max_abs"] <= tight)
+    assert np.abs(onnxruntime_runner(out)(x) - y).max() == pytest.approx(hard["max_abs"], rel=1e-6)
 
 
 def test_the_raw_imu_input_is_never_quantized():

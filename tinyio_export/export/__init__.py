@@ -308,7 +308,7 @@ class _Exporter:
             elif "onnx" not in wanted:
                 self.manifest["artifacts"] = [a for a in self.manifest["artifacts"] if a["name"] != "onnx"]
         steps = {"ort": self._ort, "torchscript": self._torchscript, "lite": self._lite, "mobile": self._mobile,
-                 "int8": lambda: self._int8(**options), "fp16": self._fp16, "executorch": self._executorch}
+                 "int8": lambda: self._int8(**options), "fp16": lambda: self._fp16(**options), "executorch": self._executorch}
         for name in wanted:
             if name == "executorch" and not self._executorch_available():
                 continue
@@ -430,15 +430,13 @@ class _Exporter:
         # The bound covers more than the reference set: every calibration (and held-out) window too, so a
         # later check on other real windows measures a regression, not the quantization error itself.
         import numpy as np
-        import torch
 
         from ..verify_rules import int8_error_figures
         from .manifest import max_diffs
         from .runners import load_runner
 
         x = np.concatenate(basis)
-        with torch.no_grad():
-            want = np.concatenate([self.ckpt.model(torch.from_numpy(x[i:i + 256])).numpy() for i in range(0, len(x), 256)])
+        want = self._reference(x)
         run = load_runner({"name": "int8", **slot("int8", self.arch)}, self.staging)
         y = run(x)
         wide = max_diffs(y, want)
@@ -453,9 +451,7 @@ class _Exporter:
         except VerifyInputError:  # no held-out sequence longer than a window
             xv = None
         if xv is not None:
-            with torch.no_grad():
-                want_v = np.concatenate([self.ckpt.model(torch.from_numpy(xv[i:i + 256])).numpy()
-                                         for i in range(0, len(xv), 256)])
+            want_v = self._reference(xv)
             spread = {k: max(v, int8_error_figures(run(xv), want_v)[k]) for k, v in spread.items()}
         check.update(passed=True, ate_change_pct=report["ate_change_pct"], data_windows=int(len(x)),
                      data_max_abs_diff=wide["max_abs_diff"], data_max_rel_diff=wide["max_rel_diff"],
@@ -471,8 +467,9 @@ class _Exporter:
                 "_detail": f"{report['activation_type']} {report['calibration_method']}, "
                            f"ATE {report['ate_change_pct']:+.2f} %, {len(report['excluded_nodes'])} in float"}
 
-    def _fp16(self) -> dict:
-        from ..quantize import convert_fp16
+    def _fp16(self, *, calib_windows: Any, heldout_dir: Any, **_unused: Any) -> dict:
+        from ..quantize import FP16_SEARCH_MARGIN, search_fp16
+        from ..verify_rules import FIXED
         from .onnx import OPSET, export_onnx
 
         self._needs_onnx()  # the base export's failure is reported under fp16 too
@@ -480,11 +477,59 @@ class _Exporter:
         source = self.work / "fp16_source.onnx"
         source_report = export_onnx(self.deploy, source, self.meta["fp32"], self.ref_x[:8], self.work,
                                     graph_form="cpu-conv1d")
-        report = convert_fp16(source, self._path("fp16"), self.meta["fp16"])
+        windows, edge = self._search_windows(calib_windows, heldout_dir)
+        report = search_fp16(source, self._path("fp16"), self.meta["fp16"], windows=windows,
+                             reference=self._reference(windows), edge_windows=edge,
+                             edge_reference=self._reference(edge), tolerance=FIXED["fp16"]["max_abs"], log=self._say)
         report["source_graph_form"] = source_report["graph_form"]
+        tolerance = FIXED["fp16"]["max_abs"]
+        where = f"on {len(windows)} reference, calibration and held-out windows"
+        if not report["within_bound"]:
+            raise CheckFailed(f"fp16: max |dv| {report['max_abs']:.3g} m/s (edge cases {report['edge_max_scaled']:.3g} "
+                              f"scaled) {where} exceeds {tolerance:g} even with the first "
+                              f"{len(report['float32_layers'])} layer(s) in float32", fp16_conversion=report)
         check, tol = self._fixed_check("fp16")
+        kept = report["float32_layers"]
+        detail = f"max diff {check['max_abs_diff']:.2g}" + (f", {len(kept)} layer(s) in float32" if kept else "")
+        if not report["met"]:
+            report["warning"] = (f"max |dv| {report['max_abs']:.3g} m/s {where}: within the {tolerance:g} bound but "
+                                 f"not its {FP16_SEARCH_MARGIN:g} x margin; other data may exceed it")
+            self._say(f"warning: {report['warning']}")
+            detail += " (within the bound, not the margin)"
         return {"check": check, "tolerance": tol, "opset": report.pop("opset", OPSET), "fp16_conversion": report,
-                "_detail": f"max diff {check['max_abs_diff']:.2g}"}
+                "_detail": detail}
+
+    def _search_windows(self, calib_windows: Any, heldout_dir: Any) -> tuple[Any, Any]:
+        """Windows a precision search is judged on: the reference inputs, the calibration windows and the
+        windows verify picks from the held-out data by default; and verify's edge-case windows."""
+        import numpy as np
+
+        from ..quantize import calibration_windows
+        from ..verify import VerifyInputError, edge_case_windows, select_windows
+
+        config = self.deploy.config
+        parts = [self.ref_x] + ([calib_windows] if calib_windows is not None and len(calib_windows) else [])
+        held = Path(heldout_dir) if heldout_dir is not None else _bundled("heldout")
+        if held is not None:
+            try:
+                held_seqs = _load_sequences(held, "held-out")
+                # evenly spread over all the held-out data, and the exact windows verify picks by default
+                parts.append(calibration_windows(held_seqs, config.window, 10, 512))
+                parts.append(select_windows(held_seqs, config.window, 256, 0)[0])
+            except (VerifyInputError, ExportInputError):  # no usable held-out sequence: the rest still counts
+                pass
+        return np.concatenate(parts).astype(np.float32), edge_case_windows(config.window, config.in_channels)[1]
+
+    def _reference(self, x: Any) -> Any:
+        """The source checkpoint's model on `x` (what verify compares every artifact against)."""
+        import numpy as np
+        import torch
+
+        if len(x) == 0:
+            return np.zeros((0, self.deploy.config.out_dim), np.float32)
+        with torch.no_grad():
+            return np.concatenate([self.ckpt.model(torch.from_numpy(x[i:i + 256])).numpy()
+                                   for i in range(0, len(x), 256)])
 
     def _executorch(self) -> dict:
         from .executorch import executorch_version, export_executorch
