@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Train TinyIO on real phone walks from the bundled simulator-only checkpoint: two fine-tuning stages on real
-# walks + simulated sequences, then the speed gain (docs/training.md). About 75 min on 2 CPU cores. Not yet the
-# bundled default: its fp16 export misses the 0.01 m/s tensor bound (0.0126 measured), see docs/training.md. Needs the real walks (INDOOR, default ../shared/data/indoor-location-2020)
+# Train the bundled checkpoint (models/tinyio/tinyio_demo.pt) on real phone walks from the previous, simulator-only
+# one: two fine-tuning stages on real walks + simulated sequences, then the speed gain (docs/training.md). About
+# 75 min on 2 CPU cores. Needs the real walks (INDOOR, default ../shared/data/indoor-location-2020)
 # and, for stage 1's simulated data, simulator v3 as it was at commit bd3eca6 (the simulator is now v4).
-# Usage: bash scripts/train_bundled.sh [WORKDIR]
+# Usage: bash scripts/train_real.sh [WORKDIR]
 set -euo pipefail
 work="${1:-bundled-run}"
 D="${INDOOR:-../shared/data/indoor-location-2020}/site1"
