@@ -24,7 +24,6 @@ import numpy as np
 
 from tinyio_export.pipeline import median_latency_ms as median_ms
 
-
 ROUNDS = 9  # interleaved measurement rounds per (threads, batch), default of --rounds
 
 
@@ -64,9 +63,10 @@ def export_reference_models(workdir: Path, checkpoint: str | None) -> dict[str, 
     exporter gives its architecture (rresnet.onnx, tinyio.onnx)."""
     import torch
 
-    from tinyio_export import RResNet, TinyIO, load_checkpoint, reparameterize
-    from tinyio_export.export.manifest import artifact_path
-    from tinyio_export.export.onnx import build_metadata, export_onnx
+    from tinyio_export import RResNet, load_checkpoint, reparameterize
+    from tinyio_export.export.formats import artifact_path
+    from tinyio_export.export.onnx import export_onnx
+    from tinyio_export.onnx_file import build_metadata
 
     torch.manual_seed(0)
     probe = np.random.default_rng(0).normal(size=(8, 6, 200)).astype(np.float32)

@@ -1,8 +1,6 @@
 """The bundled demo checkpoint: it loads by default, fits the budget, and clearly beats standing still."""
 import json
 
-import pytest
-
 from tinyio_export import TinyIOConfig, load_checkpoint
 from tinyio_export.cli import main
 from tinyio_export.data.bundled import SPLITS, bundled_sequences_dir

@@ -5,12 +5,19 @@ import sys
 
 import pytest
 import torch
+from conftest import randomize_batchnorm
 
-from tinyio_export import CheckpointError, RResNet, TinyIO, TinyIOConfig, load_checkpoint, reparameterize, save_checkpoint
+from tinyio_export import (
+    CheckpointError,
+    RResNet,
+    TinyIO,
+    TinyIOConfig,
+    load_checkpoint,
+    reparameterize,
+    save_checkpoint,
+)
 from tinyio_export.cli import main
 from tinyio_export.nets import RResNetConfig
-
-from conftest import randomize_batchnorm
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)

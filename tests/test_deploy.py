@@ -1,14 +1,12 @@
 """The deploy job end to end on a small model: artifacts, verification, replay, report, exit codes."""
-import json
 
 import pytest
+from conftest import randomize_batchnorm
 
 from tinyio_export import TinyIO, TinyIOConfig, save_checkpoint
 from tinyio_export.cli import main
 from tinyio_export.data.simulate import simulate_dataset
 from tinyio_export.report import artifact_rows, budget_rows
-
-from conftest import randomize_batchnorm
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(1, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)

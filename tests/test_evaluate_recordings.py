@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import randomize_batchnorm
 
 from tinyio_export import TinyIO, TinyIOConfig, save_checkpoint
 from tinyio_export.cli import main
@@ -15,8 +16,6 @@ from tinyio_export.export import export_artifacts
 from tinyio_runtime import metrics
 from tinyio_runtime.io import read_recording
 from tinyio_runtime.reckoner import reckon_offline
-
-from conftest import randomize_batchnorm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "runtime" / "tests"))  # the log writer lives there
 from android_logs import write_log  # noqa: E402

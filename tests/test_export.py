@@ -16,17 +16,18 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from conftest import randomize_batchnorm
 
 from tinyio_export import TinyIO, TinyIOConfig, load_checkpoint, save_checkpoint
 from tinyio_export.cli import main
 from tinyio_export.export import ExportInputError, exit_code, export_artifacts, load_runner
-from tinyio_export.export import runners as runners_mod
-from tinyio_export.export.manifest import ARTIFACTS, artifact_path, load_reference, read_manifest, slot
-from tinyio_export.export.onnx import METADATA_KEYS
+from tinyio_export.export.formats import FORMATS as ARTIFACTS  # every format the exporter writes
+from tinyio_export.export.formats import artifact_path, slot
+from tinyio_export.export.manifest import load_reference, read_manifest
 from tinyio_export.export.torchscript import read_extra_metadata
 from tinyio_export.nets import config_to_dict
-
-from conftest import randomize_batchnorm
+from tinyio_export.onnx_file import METADATA_KEYS
+from tinyio_export.util import runners as runners_mod
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)
@@ -95,7 +96,7 @@ def test_every_format_is_written_and_listed(exported):
     assert manifest["schema"] == 1 and manifest["source_checkpoint"]["sha256"] == load_checkpoint(ckpt).sha256
     assert manifest["source_checkpoint"]["form"] == "train" and manifest["source_checkpoint"]["config"] == config_to_dict(SMALL)
     assert manifest["reference_inputs"]["count"] == 64 and manifest["reference_inputs"]["data_windows"] == 32
-    from tinyio_export.checkpoint import file_sha256
+    from tinyio_export.util.files import file_sha256
 
     for a in manifest["artifacts"]:
         path = out / a["path"]
@@ -112,7 +113,7 @@ def test_every_format_is_written_and_listed(exported):
 
 
 def test_file_names_follow_the_architecture():
-    from tinyio_export.export.manifest import STEMS, arch_named_by, artifact_stem, operator_config_path
+    from tinyio_export.export.formats import STEMS, arch_named_by, artifact_stem, operator_config_path
     from tinyio_export.nets import ARCHS
 
     assert set(STEMS) == set(ARCHS)  # every architecture the exporter can load has its own file names
@@ -187,7 +188,7 @@ def test_onnx_contract_and_metadata(exported):
         assert meta["tinyio.window"] == "200" and meta["tinyio.step"] == "10" and meta["tinyio.sample_rate_hz"] == "200"
         assert meta["tinyio.channels"] == "gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z"
         assert meta["tinyio.frame"] == "gravity_aligned_game_rv" and meta["tinyio.arch"] == "tinyio"
-        assert meta["tinyio.precision"] == ARTIFACTS[name]["precision"] and meta["tinyio.source_sha256"] == sha
+        assert meta["tinyio.precision"] == ARTIFACTS[name].precision and meta["tinyio.source_sha256"] == sha
         assert json.loads(meta["tinyio.config"]) == config_to_dict(SMALL)
         assert set(json.loads(meta["tinyio.units"])) == {"gyro", "accel", "velocity"}
     ort_meta = ort.InferenceSession(str(out / "tinyio.ort"), providers=["CPUExecutionProvider"]).get_modelmeta()
@@ -319,7 +320,7 @@ def test_cli(exported, tmp_path, capsys):
 
 
 def test_summary_text(exported):
-    from tinyio_export.export.command import _summary
+    from tinyio_export.cli.export import summary as _summary
 
     text = _summary(exported[4])
     assert "tinyio.mobile.onnx" in text and "nnapi YES" in text and "int8:" in text
@@ -348,8 +349,10 @@ def test_the_cpu_graph_form_keeps_the_numbers(layout, planar_attention):
     """Conv blocks as 2-D twins, DPAA streamlined (in 1-D or 2-D): same outputs (random BN statistics), no
     1-D conv left outside DPAA, and none at all when DPAA is planar too."""
     from tinyio_export import RResNet, RResNetConfig, reparameterize
-    from tinyio_export.export.cpu_form import PerSensorConv, Planar, PlanarDPAA, StreamlinedDPAA, to_cpu_form
-    from tinyio_export.nets.blocks import DPAA
+    from tinyio_export.export.cpu_form import to_cpu_form
+    from tinyio_export.forms import CPU, CPU_INT8
+    from tinyio_export.nets.dpaa import DPAA, PlanarDPAA, StreamlinedDPAA
+    from tinyio_export.nets.layers import PerSensorConv, Planar
 
     if layout == "r-resnet":
         model = RResNet(RResNetConfig(base_width=8, group_sizes=(1, 1), head_transition=4, head_fc=8))
@@ -365,7 +368,7 @@ def test_the_cpu_graph_form_keeps_the_numbers(layout, planar_attention):
     if layout != "tinyio-train":
         model = reparameterize(model)
     x = torch.randn(3, 6, 200, generator=torch.Generator().manual_seed(0)) * 2
-    cpu = to_cpu_form(model, planar_attention=planar_attention, per_sensor_stem=planar_attention)
+    cpu = to_cpu_form(model, CPU_INT8 if planar_attention else CPU)
     assert any(isinstance(m, Planar) for m in cpu.modules())
     assert not any(isinstance(m, DPAA) for m in cpu.modules())
     dpaa_convs = {id(c) for m in cpu.modules() if isinstance(m, StreamlinedDPAA) for c in m.modules()}
@@ -405,7 +408,7 @@ def test_the_exported_onnx_runs_its_conv_blocks_as_2d(exported):
 
 
 def test_per_sensor_conv_is_the_same_conv():
-    from tinyio_export.export.cpu_form import PerSensorConv, split_input_conv
+    from tinyio_export.nets.layers import PerSensorConv, split_input_conv
 
     torch.manual_seed(0)
     for conv, x in ((torch.nn.Conv1d(6, 5, 3, 2, 1), torch.randn(3, 6, 40)),

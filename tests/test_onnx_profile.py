@@ -4,14 +4,14 @@ import shutil
 
 import numpy as np
 import pytest
+from conftest import randomize_batchnorm
+from test_export import small_export
 
 from tinyio_export import TinyIO, profile, reparameterize
 from tinyio_export.cli import main
-from tinyio_export.export.onnx import build_metadata, export_onnx
+from tinyio_export.export.onnx import export_onnx
+from tinyio_export.onnx_file import build_metadata
 from tinyio_export.onnx_profile import OnnxProfileError, ort_memory, profile_file
-
-from conftest import randomize_batchnorm
-from test_export import small_export
 
 
 @pytest.fixture(scope="module", params=["cpu", "cpu-int8"])

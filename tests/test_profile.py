@@ -7,7 +7,6 @@ import pytest
 
 from tinyio_export import RResNet, TinyIO, TinyIOConfig, reparameterize
 from tinyio_export.cli import main
-from tinyio_export.nets import RResNetConfig
 from tinyio_export.profile import profile_model
 
 

@@ -5,14 +5,23 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
+from test_export import SMALL, small_export
 
 from tinyio_export.export.manifest import load_reference
-from tinyio_export.export.onnx import build_metadata, read_metadata
-from tinyio_export.export.runners import onnxruntime_runner
-from tinyio_export.quantize import (WindowReader, calibration_windows, convert_fp16, default_ate_fn, layer_groups,
-                                    per_layer_errors, pre_process, quantize_int8, quantize_qdq, search_fp16)
-
-from test_export import SMALL, small_export
+from tinyio_export.onnx_file import build_metadata, read_metadata
+from tinyio_export.quantize import (
+    WindowReader,
+    calibration_windows,
+    convert_fp16,
+    default_ate_fn,
+    layer_groups,
+    per_layer_errors,
+    pre_process,
+    quantize_int8,
+    quantize_qdq,
+    search_fp16,
+)
+from tinyio_export.util.runners import onnxruntime_runner
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +97,7 @@ def test_unreachable_criterion_writes_nothing(setup):
 def test_per_layer_errors(setup):
     pre = pre_process(setup["onnx"], setup["work"] / "pre1.onnx")
     qdq = quantize_qdq(pre, setup["work"] / "q1.onnx", setup["windows"], activation_type="QUInt8", method="MinMax")
-    rows = per_layer_errors(pre, qdq, setup["windows"][:8], setup["work"])
+    rows = per_layer_errors(pre, qdq, setup["windows"][:8])
     assert rows and {"node", "op", "score_db", "activation_sqnr_db", "weight_sqnr_db", "output_xmodel_sqnr_db"} <= set(rows[0])
     assert any(r["op"] == "Conv" and r["weight_sqnr_db"] for r in rows)
     assert all(r["score_db"] == min([*r["activation_sqnr_db"].values(), *r["weight_sqnr_db"].values()]) for r in rows)
@@ -125,7 +134,7 @@ def test_per_layer_errors_match_an_independent_computation(setup):
     pre = pre_process(setup["onnx"], setup["work"] / "pre2.onnx")
     qdq = quantize_qdq(pre, setup["work"] / "q2.onnx", setup["windows"], activation_type="QUInt8", method="MinMax")
     x = setup["windows"][:16]
-    rows = {r["node"]: r for r in per_layer_errors(pre, qdq, x, setup["work"])}
+    rows = {r["node"]: r for r in per_layer_errors(pre, qdq, x)}
     fmodel, qmodel = onnx.load(str(pre)), onnx.load(str(qdq))
     f_producer = {o: n for n in fmodel.graph.node for o in n.output}
     qinit = {i.name: numpy_helper.to_array(i) for i in qmodel.graph.initializer}

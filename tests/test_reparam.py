@@ -3,12 +3,11 @@ import copy
 
 import pytest
 import torch
+from conftest import randomize_batchnorm
 
 from tinyio_export import RResNet, TinyIO, TinyIOConfig, reparameterize
 from tinyio_export.nets import RepBlock, RResNetConfig
 from tinyio_export.reparam import is_deploy_form
-
-from conftest import randomize_batchnorm
 
 
 def random_config(rng) -> TinyIOConfig:
@@ -82,8 +81,7 @@ def test_a_model_in_train_mode_is_refused():
 def test_identity_kernel_is_exact_for_a_lone_block():
     block = RepBlock(8, 8, 1)
     randomize_batchnorm(block).eval()
-    from tinyio_export.reparam import fuse_repblock
-
     x = torch.randn(2, 8, 30, dtype=torch.float64)
-    block, fused = block.double(), fuse_repblock(block.double())
+    block = block.double()
+    fused = block.reparameterize()
     assert torch.allclose(block(x), fused(x), atol=1e-12)

@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 import torch
+from test_waypoint_training import write_sim_log
 
 from tinyio_export.checkpoint import load_checkpoint
 from tinyio_export.cli import main as cli_main
@@ -12,8 +13,6 @@ from tinyio_export.data.training_set import find_sources
 from tinyio_export.evaluate import torch_predictor
 from tinyio_export.nets import RResNet, TinyIOConfig, build_model
 from tinyio_export.speed_gain import SpeedGainError, apply_speed_gain, chord_lengths, fit_speed_gain
-
-from test_waypoint_training import write_sim_log
 
 
 @pytest.fixture(scope="module")

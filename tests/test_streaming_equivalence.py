@@ -6,14 +6,13 @@ between batch 1 and batch N, which compounds to ~1e-8 m over a few minutes).
 """
 import numpy as np
 import pytest
+from conftest import randomize_batchnorm
 
 from tinyio_export import TinyIO, TinyIOConfig, save_checkpoint
 from tinyio_export.data.simulate import simulate_dataset
 from tinyio_export.export import export_artifacts
 from tinyio_runtime import DeadReckoner, reckon_offline
 from tinyio_runtime.io import read_recording
-
-from conftest import randomize_batchnorm
 
 CONFIG = TinyIOConfig(stem_width=16, stage_widths=(16, 32, 64), stage_depths=(1, 2, 3), stage_strides=(2, 2, 2),
                       end_width=64, head_transition=16, head_fc=32)

@@ -9,7 +9,7 @@ from tinyio_export import TinyIOConfig, load_checkpoint
 from tinyio_export.cli import main
 from tinyio_export.data.simulate import simulate_dataset
 from tinyio_export.data.windows import load_window_set, rotate_horizontally
-from tinyio_export.evaluate import evaluate_sequences, torch_predictor, zero_velocity
+from tinyio_export.evaluate import evaluate_sequences, zero_velocity
 from tinyio_export.train import TrainSettings, train
 from tinyio_runtime.ronin import load_sequences
 

@@ -11,16 +11,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import randomize_batchnorm
 
 from tinyio_export import TinyIO, TinyIOConfig, VerifyReport, save_checkpoint, verify
-from tinyio_export.checkpoint import file_sha256
 from tinyio_export.cli import main
-from tinyio_export.testing import assert_parity
-from tinyio_export.verify import (
-    ACCEL_FULL_SCALE, GYRO_FULL_SCALE, Check, _trajectory_check, crop_sequences, edge_case_windows, select_windows,
+from tinyio_export.data.check_windows import (
+    ACCEL_FULL_SCALE,
+    GYRO_FULL_SCALE,
+    crop_sequences,
+    edge_case_windows,
+    select_windows,
 )
-
-from conftest import randomize_batchnorm
+from tinyio_export.testing import assert_parity
+from tinyio_export.util.files import file_sha256
+from tinyio_export.verify import Check, _trajectory_check
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)
@@ -37,9 +41,8 @@ def _checkpoint(path: Path, config: TinyIOConfig = SMALL, seed: int = 0) -> Path
 
 @pytest.fixture(scope="session")
 def heldout():
-    from tinyio_runtime.ronin import load_sequences
-
     from tinyio_export.data.bundled import bundled_sequences_dir
+    from tinyio_runtime.ronin import load_sequences
 
     return load_sequences(bundled_sequences_dir("heldout"))
 

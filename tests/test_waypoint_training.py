@@ -14,7 +14,6 @@ from tinyio_export.data.training_set import find_sources, windows_of
 from tinyio_export.data.waypoints import floor_offset, polyline_targets, yaw_offsets
 from tinyio_export.nets import TinyIOConfig, build_model
 from tinyio_export.train import TrainSettings, _evaluate_loss, train
-from tinyio_runtime import frames
 
 T0_MS = 1574559495000
 SMALL = dict(stem_width=8, stage_widths=(8, 8, 16), stage_depths=(1, 1, 1), end_width=16, head_transition=8,

@@ -6,7 +6,8 @@ The pipeline, top to bottom: `nets` (architectures) -> `checkpoint`, `reparam` -
 from ._version import __version__
 from .checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
 from .nets import RResNet, RResNetConfig, TinyIO, TinyIOConfig, build_model
-from .profile import Profile, profile_model as profile
+from .profile import Profile
+from .profile import profile_model as profile
 from .reparam import reparameterize
 from .verify import VerifyReport, verify
 

@@ -19,6 +19,8 @@ import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
+from .util.runs import ort_session
+
 _QUANT_OPS = {"QuantizeLinear", "DequantizeLinear", "DynamicQuantizeLinear"}
 _INT8_TYPES = ("INT8", "UINT8")
 # what each slot's file must be, beyond precision and batch (the manifest's table): graph forms in docs/export.md
@@ -84,11 +86,7 @@ def _shape_facts(dims: list[Any]) -> dict[str, Any]:
 
 
 def _ort_contents(path: Path) -> dict[str, Any]:
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = 1
-    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    session = ort_session(Path(path))
     inp = session.get_inputs()[0]
     dims = [d if isinstance(d, int) and d > 0 else "dynamic" for d in inp.shape]
     meta = {k: v for k, v in session.get_modelmeta().custom_metadata_map.items() if k.startswith("tinyio.")}

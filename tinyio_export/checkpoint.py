@@ -9,12 +9,9 @@ before the model is built for real. A config claiming widths of 16384 is refused
 from __future__ import annotations
 
 import datetime as _dt
-import hashlib
 import json
 import os
 import pickle
-import re
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -23,10 +20,14 @@ import torch
 from torch import nn
 
 from ._version import __version__
-from .nets import ModelConfig, RResNetConfig, TinyIOConfig, build_model, config_from_dict, config_to_dict
 from .limits import MAX_WINDOW
+from .nets import ModelConfig, RResNetConfig, TinyIOConfig, build_model, config_from_dict, config_to_dict
+from .nets.rresnet import rresnet_layout
+from .nets.tinyio import tinyio_layout
 from .paths import bundled_checkpoint
 from .reparam import is_deploy_form
+from .util.errors import first_line
+from .util.files import atomic_write, file_sha256
 
 FORMAT_NAME = "tinyio-export.checkpoint"
 FORMAT_VERSION = 1
@@ -48,14 +49,6 @@ class Checkpoint:
     path: Path | None
     sha256: str | None
     provenance: dict[str, Any] = field(default_factory=dict)
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 _ZIP_MAGIC = b"PK\x03\x04"  # torch.save's archive format (torch >= 1.6)
@@ -84,7 +77,7 @@ def _read(path: Path) -> Any:
             ) from None
         raise CheckpointError(f"{path}: not a checkpoint torch can read weights-only ({_reason(text)})") from None
     except Exception as exc:  # torch.load raises many types on garbage (RuntimeError, EOFError, KeyError, …)
-        raise CheckpointError(f"{path}: not a readable checkpoint, truncated or corrupt ({_first_line(exc)})") from None
+        raise CheckpointError(f"{path}: not a readable checkpoint, truncated or corrupt ({first_line(exc, with_type=False, limit=200)})") from None
 
 
 def _reason(text: str) -> str:
@@ -94,11 +87,6 @@ def _reason(text: str) -> str:
         if line.startswith(("Unsupported", "Trying", "Can only")):
             return line[:200]
     return lines[-1][:200] if lines else "unreadable"
-
-
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0][:200] if text else type(exc).__name__
 
 
 def _is_state_dict(obj: Any) -> bool:
@@ -230,60 +218,28 @@ def infer_config(state_dict: Mapping[str, torch.Tensor], *, window: int | None =
         if any(k.startswith("stem.") for k in sd):
             return _infer_tinyio(sd, window, window_source)
     except ValueError as exc:  # a config the shapes imply but the bounds refuse
-        raise CheckpointError(f"the tensors describe an unusable layout ({_first_line(exc)})") from None
+        raise CheckpointError(f"the tensors describe an unusable layout ({first_line(exc, with_type=False, limit=200)})") from None
     raise CheckpointError("cannot tell the architecture from the keys (neither TinyIO's `stem.*` nor RoNIN's `input_block.*`)")
 
 
 def _infer_rresnet(sd: Mapping[str, torch.Tensor], window: int | None, source: str) -> tuple[ModelConfig, str]:
-    form = "deploy" if "input_block.0.bias" in sd else "train"
-    groups: dict[int, set[int]] = {}
-    for key in sd:
-        if m := re.match(r"residual_groups\.(\d+)\.(\d+)\.", key):
-            groups.setdefault(int(m[1]), set()).add(int(m[2]))
-    if not groups:
-        raise CheckpointError("missing tensors residual_groups.*")
-    base = _shape(sd, "input_block.0.weight", 3)
-    conv1 = _shape(sd, "residual_groups.0.0.conv1.weight", 3)
-    trans = _shape(sd, "output_block.transition.0.weight", 3)
-    fc0 = _shape(sd, "output_block.fc.0.weight", 2)
-    fields = dict(
-        in_channels=base[1], base_width=base[0], kernel_size=conv1[2],
-        group_sizes=tuple(len(groups[g]) for g in sorted(groups)), head_transition=trans[0],
-        head_fc=fc0[0], out_dim=_shape(sd, "output_block.fc.6.weight", 2)[0],
-    )
-    fields["window"] = _choose_window(RResNetConfig, fc0[1] // trans[0], window, source, **fields)
+    fields, form, in_dim = _layout(rresnet_layout, sd)
+    fields["window"] = _choose_window(RResNetConfig, in_dim, window, source, **fields)
     return RResNetConfig(**fields), form
 
 
 def _infer_tinyio(sd: Mapping[str, torch.Tensor], window: int | None, source: str) -> tuple[ModelConfig, str]:
-    form = "deploy" if "stem.fused.weight" in sd else "train"
-    conv = "fused" if form == "deploy" else "conv3.conv"
-    blocks: dict[int, set[int]] = {}
-    for key in sd:
-        if m := re.match(r"stages\.(\d+)\.(\d+)\.", key):
-            blocks.setdefault(int(m[1]), set()).add(int(m[2]))
-    stages = sorted(blocks)
-    if not stages:
-        raise CheckpointError("missing tensors stages.*")
-    widths = tuple(_shape(sd, f"stages.{s}.0.rep.{conv}.weight", 3)[0] for s in stages)
-    stem = _shape(sd, f"stem.{conv}.weight", 3)
-    use_dpaa = "stages.0.0.attn.fc1.weight" in sd
-    fields: dict[str, Any] = dict(
-        in_channels=stem[1], stem_width=stem[0], stage_widths=widths,
-        stage_depths=tuple(len(blocks[s]) for s in stages), stage_strides=(2,) * len(stages),
-        end_width=_shape(sd, f"end.{conv}.weight", 3)[0], use_dpaa=use_dpaa,
-        identity_bn=any(k.endswith("rep.identity.running_var") or k.endswith("identity.running_var") for k in sd),
-        head_transition=_shape(sd, "head.transition.0.weight", 3)[0], head_fc=_shape(sd, "head.fc.0.weight", 2)[0],
-        out_dim=_shape(sd, "head.fc.6.weight", 2)[0],
-    )
-    if use_dpaa:
-        hidden = _shape(sd, "stages.0.0.attn.fc1.weight", 3)[0]
-        if max(1, widths[0] // 32) != hidden:
-            fields["dpaa_reduction"] = max(1, widths[0] // hidden)
-        fields["dpaa_kernel"] = _shape(sd, "stages.0.0.attn.temporal.weight", 3)[2]
-    in_dim = _shape(sd, "head.fc.0.weight", 2)[1] // fields["head_transition"]
+    fields, form, in_dim = _layout(tinyio_layout, sd)
     fields["window"] = _choose_window(TinyIOConfig, in_dim, window, source, **fields)
     return TinyIOConfig(**fields), form
+
+
+def _layout(read: Any, sd: Mapping[str, torch.Tensor]) -> tuple[dict[str, Any], str, int]:
+    """A network's `*_layout` reader (nets: the key names are the blocks' own) on `sd`, its gaps as CheckpointError."""
+    try:
+        return read(sd.keys(), lambda key, ndim: _shape(sd, key, ndim))
+    except KeyError as exc:
+        raise CheckpointError(str(exc.args[0])) from None
 
 
 def ronin_run_config(path: Path) -> tuple[dict[str, Any], Path] | None:
@@ -300,7 +256,7 @@ def ronin_run_config(path: Path) -> tuple[dict[str, Any], Path] | None:
             try:
                 data = json.loads(candidate.read_text(encoding="utf-8-sig"))
             except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
-                raise CheckpointError(f"{candidate}: cannot read the run's config ({_first_line(exc)})") from None
+                raise CheckpointError(f"{candidate}: cannot read the run's config ({first_line(exc, with_type=False, limit=200)})") from None
             if not isinstance(data, dict):
                 raise CheckpointError(f"{candidate}: expected a JSON object, got {type(data).__name__}")
             return data, candidate
@@ -359,7 +315,7 @@ def _config_and_form(state_dict: dict[str, torch.Tensor], meta: dict[str, Any], 
         try:
             config = config_from_dict(dict(meta["config"]))
         except (KeyError, ValueError, TypeError) as exc:
-            raise CheckpointError(f"{path}: unusable config ({_first_line(exc)})") from None
+            raise CheckpointError(f"{path}: unusable config ({first_line(exc, with_type=False, limit=200)})") from None
         if window is not None and window != config.window:
             raise CheckpointError(f"{path}: its config says window {config.window}; --window {window} contradicts it")
         return config, meta.get("form") or _infer(state_dict, path, config.window, "its config")[1]
@@ -403,24 +359,6 @@ def load_checkpoint(path: str | os.PathLike | None = None, *, window: int | None
         model=model.eval(), config=config, form=form, path=path, sha256=file_sha256(path),
         provenance=dict(meta.get("provenance", {})) if isinstance(meta.get("provenance"), Mapping) else {},
     )
-
-
-def atomic_write(path: str | os.PathLike, write: Any) -> Path:
-    """Call write(tmp_path) then rename onto `path`, so no half-written file ever has the final name."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a finished file gets the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def save_checkpoint(

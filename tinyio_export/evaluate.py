@@ -16,12 +16,12 @@ from tinyio_runtime.metrics import ronin_trajectory, trajectory_metrics
 from tinyio_runtime.ronin import RoninSequence, make_windows
 from tinyio_runtime.timebase import DEFAULT_RATE_HZ
 
-Predictor = Callable[[np.ndarray], np.ndarray]  # (M, 6, window) float32 -> (M, 2) velocities
+from .checkpoint import load_checkpoint
 
+Predictor = Callable[[np.ndarray], np.ndarray]  # (M, 6, window) float32 -> (M, 2) velocities
 
 class EvaluateInputError(Exception):
     """A model or data folder evaluate cannot use; the message is one line."""
-
 
 def torch_predictor(model: Any, batch_size: int = 512) -> Predictor:
     """Run a torch model (eval mode, no grad) in batches."""
@@ -37,7 +37,6 @@ def torch_predictor(model: Any, batch_size: int = 512) -> Predictor:
         return np.concatenate(out) if out else np.zeros((0, 2), np.float32)
 
     return predict
-
 
 def onnx_predictor(path: str | os.PathLike, threads: int = 1, step: int = 10) -> tuple[Predictor, int, float]:
     """Run an exported .onnx/.ort file on ONNX Runtime (fixed-batch files are chunked).
@@ -66,18 +65,15 @@ def onnx_predictor(path: str | os.PathLike, threads: int = 1, step: int = 10) ->
 
     return predict, info.window, info.sample_rate_hz
 
-
 def zero_velocity(x: np.ndarray) -> np.ndarray:
     """The zero-velocity baseline: the walker never moves."""
     return np.zeros((len(x), 2))
-
 
 def predict_trajectory(predict: Predictor, seq: RoninSequence, window: int = 200, step: int = 10) -> np.ndarray:
     """(N, 2) positions at every frame of `seq`, RoNIN's reconstruction from the predicted velocities."""
     x, _, starts = make_windows(seq, window, step)
     velocities = np.asarray(predict(x), dtype=np.float64)
     return ronin_trajectory(seq.ts, starts, velocities, seq.gt_pos[0, :2])
-
 
 def evaluate_sequences(
     predict: Predictor, sequences: Sequence[RoninSequence], window: int = 200, step: int = 10,
@@ -102,7 +98,6 @@ def evaluate_sequences(
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("ate", "rte", "pde")} if rows else {}
     return {"sequences": rows, "mean": mean, "trajectory_convention": "ronin", "frames_per_minute": frames_per_minute}
 
-
 def load_evaluation_sequences(root: str | os.PathLike, window: int, step: int,
                               rate_hz: float = DEFAULT_RATE_HZ) -> tuple[list[RoninSequence], list[dict[str, str]]]:
     """The sequences of `root` that can be scored, at `rate_hz`, and the others with the reason each is skipped.
@@ -111,8 +106,15 @@ def load_evaluation_sequences(root: str | os.PathLike, window: int, step: int,
     two windows at the model's rate, a folder with info.json but no data.hdf5. A missing `root` raises
     EvaluateInputError.
     """
-    from tinyio_runtime.ronin import DATA_FILE, INFO_FILE, SequenceFormatError, conform_rate, list_sequences, load_sequence
-    from tinyio_runtime.ronin import window_starts
+    from tinyio_runtime.ronin import (
+        DATA_FILE,
+        INFO_FILE,
+        SequenceFormatError,
+        conform_rate,
+        list_sequences,
+        load_sequence,
+        window_starts,
+    )
 
     try:
         paths = list_sequences(root)
@@ -141,7 +143,6 @@ def load_evaluation_sequences(root: str | os.PathLike, window: int, step: int,
         sequences.append(seq)
     return sequences, skipped
 
-
 def predictor_for(path: str | os.PathLike | None, threads: int = 1, *, step: int = 10,
                   window: int | None = None) -> tuple[Predictor, str, int, float]:
     """A predictor for a checkpoint (.pt/.pth, default: bundled) or an exported .onnx/.ort file.
@@ -158,8 +159,6 @@ def predictor_for(path: str | os.PathLike | None, threads: int = 1, *, step: int
             raise EvaluateInputError(f"{path}: the model's window is {model_window}; --window {window} contradicts it")
         return predict, str(path), model_window, rate
     import torch
-
-    from .checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(path, window=window)
     torch.set_num_threads(threads)  # --threads for torch too: on a shared 2-core CPU one thread is the fastest

@@ -17,18 +17,17 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from tinyio_runtime import android
 from tinyio_runtime.io import RecordingError, read_recording
 from tinyio_runtime.metrics import interpolate_positions, stream_trajectory, waypoint_metrics
 from tinyio_runtime.reckoner import model_windows
 from tinyio_runtime.replay import score
 
+from .console import table
 from .evaluate import Predictor
 
 WAYPOINT_KEYS = ("path_length_ratio", "path_length_ratio_full", "waypoint_error", "zero_velocity_error",
                  "error_ratio")
 DENSE_KEYS = ("ate", "rte", "pde")
-
 
 def evaluate_recording(predict: Predictor, rec, window: int, step: int, rate_hz: float) -> dict[str, Any]:
     """One walk: ``{"walk", "path", "seconds", "gt_kind", "estimates", "metrics" (or None), "note"}``."""
@@ -60,14 +59,12 @@ def evaluate_recording(predict: Predictor, rec, window: int, step: int, rate_hz:
             row["note"] = "ground truth does not overlap the estimate"
     return row
 
-
 def _medians(rows: Sequence[dict], keys: Iterable[str]) -> dict[str, float]:
     out = {}
     for k in keys:
         vals = [r["metrics"][k] for r in rows if np.isfinite(r["metrics"].get(k, np.nan))]
         out[k] = float(np.median(vals)) if vals else float("nan")
     return out
-
 
 def evaluate_recordings(predict: Predictor, paths: Sequence[Path], window: int, step: int, rate_hz: float, *,
                         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
@@ -100,10 +97,8 @@ def evaluate_recordings(predict: Predictor, paths: Sequence[Path], window: int, 
         result["dense_mean"] = {k: float(np.mean([r["metrics"][k] for r in dense])) for k in DENSE_KEYS}
     return result
 
-
 def format_recordings_report(result: dict[str, Any]) -> str:
     """The per-walk tables (waypoints, dense) with their medians, then skipped and unscored walks."""
-    from .console import table
 
     lines = []
     wp = [r for r in result["walks"] if r["metrics"] is not None and r["gt_kind"] == "waypoints"]
@@ -135,50 +130,3 @@ def format_recordings_report(result: dict[str, Any]) -> str:
     for s in result["skipped"]:
         lines.append(f"SKIPPED  {s['reason']}")
     return "\n".join(lines)
-
-
-def run_evaluate_command(args: Any) -> int:
-    """`tinyio-export evaluate MODEL --data LOGS`: the recordings form of the command (exit 1 if a walk was
-    skipped, 2 if none could be read)."""
-    import json
-    import sys
-
-    from .cli import EXIT_CHECK_FAILED, EXIT_OK, UsageError
-    from .console import Progress
-    from .evaluate import EvaluateInputError, predictor_for, zero_velocity
-
-    paths = android.find_android_logs(args.data) or [Path(args.data)]
-    if args.baseline:
-        if args.model:
-            raise UsageError("give a model or --baseline, not both")
-        from .export.onnx import SAMPLE_RATE_HZ
-
-        window = 200  # the paper's and the bundled model's window: only when the windows start matters here
-        predict, source, rate = zero_velocity, "zero-velocity baseline", float(SAMPLE_RATE_HZ)
-    else:
-        try:
-            predict, source, window, rate = predictor_for(args.model, threads=args.threads, step=args.step,
-                                                          window=getattr(args, "window", None))
-        except EvaluateInputError as exc:
-            raise UsageError(str(exc)) from None
-    if args.step < 1:
-        raise UsageError("--step must be >= 1")
-    bar = Progress(len(paths), "evaluate")
-    result = evaluate_recordings(predict, paths, window, args.step, rate, progress=lambda name: bar.update(1, name))
-    bar.close()
-    if not result["walks"]:  # nothing could be read: unusable input, not a failed check
-        first = result["skipped"][0]["reason"]
-        more = f" (and {len(paths) - 1} more recordings unreadable)" if len(paths) > 1 else ""
-        raise UsageError(first + more)
-    result = {"model": source, "data": str(args.data), **result}
-    if args.json:
-        print(json.dumps(result, indent=2, default=str))
-    else:
-        print(f"{source} on {args.data}: {len(paths)} recordings, windows of {window} every {args.step} at "
-              f"{rate:g} Hz (the runtime's model_features path), {result['elapsed_s']:.0f} s\n")
-        print(format_recordings_report(result))
-    if result["skipped"]:
-        print(f"tinyio-export: {len(result['skipped'])} of {len(paths)} recordings skipped (unreadable)",
-              file=sys.stderr)
-        return EXIT_CHECK_FAILED
-    return EXIT_OK

@@ -39,6 +39,11 @@ from typing import Any
 
 import numpy as np
 
+from .budget import check_budget, load_budget, within_budget
+from .console import table
+from .onnx_file import CHANNEL_MEAN_PREFIX, opset_of
+from .util.runs import ort_session
+
 MB = float(2**20)
 _VIEWS = {"Reshape", "Flatten", "Squeeze", "Unsqueeze", "Identity"}
 _PASS_THROUGH = {"DequantizeLinear", "Cast", "Identity"}
@@ -46,10 +51,8 @@ _WEIGHT_INPUTS = {"Conv": (1, 2), "ConvTranspose": (1, 2), "Gemm": (1, 2), "Batc
 _POOLS = {"AveragePool", "MaxPool", "GlobalAveragePool", "GlobalMaxPool"}
 _ELEM_BYTES = {1: 4, 2: 1, 3: 1, 4: 2, 5: 2, 6: 4, 7: 8, 9: 1, 10: 2, 11: 8, 12: 4, 13: 8, 16: 2}
 
-
 class OnnxProfileError(ValueError):
     """A file that cannot be profiled (not ONNX, unreadable)."""
-
 
 def _load(path: Path) -> Any:
     import onnx
@@ -58,7 +61,6 @@ def _load(path: Path) -> Any:
         return onnx.load(str(path))
     except Exception as exc:
         raise OnnxProfileError(f"{path}: not a readable ONNX model ({str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__})") from None
-
 
 def _at_batch(model: Any, batch: int = 1) -> Any:
     """A copy with every symbolic input dimension set to `batch`, shapes inferred (with data propagation)."""
@@ -77,7 +79,6 @@ def _at_batch(model: Any, batch: int = 1) -> Any:
                 dim.Clear()
     del copy.graph.value_info[:]
     return shape_inference.infer_shapes(copy, data_prop=True)
-
 
 class _Graph:
     def __init__(self, model: Any) -> None:
@@ -124,7 +125,6 @@ class _Graph:
             name, seen = node.input[0], seen + 1
         return self.inits.get(name)
 
-
 def _attr(node: Any, name: str, default: Any) -> Any:
     from onnx import helper
 
@@ -133,14 +133,12 @@ def _attr(node: Any, name: str, default: Any) -> Any:
             return helper.get_attribute_value(a)
     return default
 
-
 def _reduce_axes(node: Any, graph: _Graph) -> list[int] | None:
     if len(node.input) > 1 and node.input[1]:
         axes = graph.const(node.input[1])
         return None if axes is None else [int(a) for a in np.atleast_1d(axes)]
     axes = _attr(node, "axes", None)
     return None if axes is None else [int(a) for a in axes]
-
 
 def _temporal_pool_flops(node: Any, graph: _Graph) -> int:
     """(L + 1) per output element for a reduction/pool over exactly the whole last (time) axis; else 0."""
@@ -162,12 +160,9 @@ def _temporal_pool_flops(node: Any, graph: _Graph) -> int:
             return (length + 1) * out
     return 0
 
-
 def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
     """Params, thop-style FLOPs, MACs, parameter bytes and the activation peak of a ModelProto at `batch`."""
     from onnx import numpy_helper
-
-    from .export.onnx import CHANNEL_MEAN_PREFIX
 
     graph = _Graph(_at_batch(model, batch))
     flops = macs = 0
@@ -227,10 +222,8 @@ def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
             "peak_memory_mb": (param_bytes + act) / MB, "param_tensors": len(params), "scalar_params": scalar_uses,
             "nodes": len(graph.model.graph.node), "uncounted_nodes": unknown}
 
-
 def _numel(init: Any) -> int:
     return int(np.prod(init.dims)) if init.dims else 1
-
 
 def _is_float_value(graph: _Graph, name: str) -> bool:
     entry = graph.shapes.get(name)
@@ -238,7 +231,6 @@ def _is_float_value(graph: _Graph, name: str) -> bool:
         return entry[1] in (1, 10, 11, 16)  # float, float16, double, bfloat16
     node = graph.producer.get(name)
     return node is not None and node.op_type == "DequantizeLinear"
-
 
 def _activation_peak(graph: _Graph) -> int:
     """Peak live activation bytes over the node order (views share their input's storage)."""
@@ -283,19 +275,13 @@ def _activation_peak(graph: _Graph) -> int:
         peak = max(peak, sum(s for n, s in size.items() if born[n] <= step <= last.get(n, born[n])))
     return peak
 
-
 def _ort_info(path: Path) -> dict[str, Any]:
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.log_severity_level = 3
-    session = ort.InferenceSession(str(path), sess_options=so, providers=["CPUExecutionProvider"])
+    session = ort_session(Path(path))
     return {
         "inputs": [{"name": i.name, "shape": list(i.shape), "type": i.type} for i in session.get_inputs()],
         "outputs": [{"name": o.name, "shape": list(o.shape), "type": o.type} for o in session.get_outputs()],
         "metadata": dict(session.get_modelmeta().custom_metadata_map or {}),
     }
-
 
 def profile_file(path: str | os.PathLike) -> dict[str, Any]:
     """Graph figures of a .onnx (or .ort, via its sibling .onnx) file; pure, no session memory measurement."""
@@ -323,14 +309,12 @@ def profile_file(path: str | os.PathLike) -> dict[str, Any]:
     result["counted_from"] = note
     if source is not None:
         model = _load(source)
-        from .export.onnx import opset_of
 
         result["opset"] = opset_of(model)
         result.update(count_onnx(model))
     else:
         result.update(params=None, flops=None, macs=None, peak_memory_mb=None)
     return result
-
 
 _MEMORY_SCRIPT = r"""
 import json, os, resource, sys
@@ -369,7 +353,6 @@ print(json.dumps({"base": base, "after_session": after_session, "after_runs": af
                   "peak_source": source}))
 """
 
-
 def ort_memory(path: str | os.PathLike, runs: int = 20, timeout: float = 120.0) -> dict[str, Any]:
     """Memory ONNX Runtime takes for `path`, measured in a fresh python process (MB = 2**20 bytes).
 
@@ -395,11 +378,9 @@ def ort_memory(path: str | os.PathLike, runs: int = 20, timeout: float = 120.0) 
                        + (" (VmHWM, the process's own ru_maxrss: Linux's ru_maxrss keeps the parent's peak across "
                           "fork+exec)" if raw["peak_source"] == "VmHWM" else ""))}
 
-
 def onnx_profile_report(path: str | os.PathLike, *, budget_path: str | os.PathLike | None = None,
                         memory: bool = True, runs: int = 20) -> dict[str, Any]:
     """profile_file + ort_memory + the budget check (graph figures against the budget; ORT memory beside it)."""
-    from .budget import check_budget, load_budget, within_budget
 
     report = profile_file(path)
     arch = report.get("metadata", {}).get("tinyio.arch", "tinyio")
@@ -416,9 +397,7 @@ def onnx_profile_report(path: str | os.PathLike, *, budget_path: str | os.PathLi
         report["ort_memory"].update(limit_mb=limit, within_limit=report["ort_memory"]["after_runs_mb"] <= limit)
     return report
 
-
 def format_onnx_profile_report(report: dict[str, Any]) -> str:
-    from .console import table
 
     def fmt(metric: str, value: Any) -> str:
         if value is None:

@@ -15,7 +15,21 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .budget import load_budget
+from .checkpoint import load_checkpoint
 from .console import step
+from .data.bundled import bundled_sequences_dir
+from .data.check_windows import crop_sequences
+from .evaluate import predict_trajectory, torch_predictor
+from .export import export_artifacts
+from .nets import RResNet
+from .profile import profile_model
+from .quantize import default_ate_fn
+from .reparam import reparameterize
+from .report import plot_cdf, plot_int8_layers, plot_trajectory, write_report
+from .util.runners import load_runner
+from .verify import verify
+from .writes import guarded_output
 
 
 def machine_description() -> dict[str, Any]:
@@ -34,9 +48,7 @@ def machine_description() -> dict[str, Any]:
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "torch": str(torch.__version__),
             "onnxruntime": onnxruntime.__version__, "platform": platform.platform()}
 
-
 REFERENCE_RUNNER = "train form (torch)"
-
 
 def median_latency_ms(run, x: np.ndarray, runs: int = 30, warmup: int = 3) -> float:
     """Median wall time of run(x) in milliseconds."""
@@ -48,7 +60,6 @@ def median_latency_ms(run, x: np.ndarray, runs: int = 30, warmup: int = 3) -> fl
         run(x)
         times.append(time.perf_counter() - start)
     return 1e3 * float(np.median(times))
-
 
 def interleaved_latency_ms(runners: dict[str, Any], x: np.ndarray, rounds: int = 5, runs: int = 10,
                            warmup: int = 10) -> dict[str, float]:
@@ -70,7 +81,6 @@ def interleaved_latency_ms(runners: dict[str, Any], x: np.ndarray, rounds: int =
                 samples[name].append(time.perf_counter() - start)
     return {name: 1e3 * float(np.median(t)) for name, t in samples.items()}
 
-
 def _crop_recording(rec: Any, seconds: float) -> Any:
     from dataclasses import replace
 
@@ -78,7 +88,6 @@ def _crop_recording(rec: Any, seconds: float) -> Any:
     gt_n = int(np.searchsorted(rec.gt_t, rec.t[0] + seconds)) if rec.gt_t is not None else None
     return replace(rec, t=rec.t[:n], gyro=rec.gyro[:n], accel=rec.accel[:n], game_rv=rec.game_rv[:n],
                    gt_t=None if gt_n is None else rec.gt_t[:gt_n], gt_xy=None if gt_n is None else rec.gt_xy[:gt_n])
-
 
 def replay_artifacts(artifact_dir: Path, entries: Sequence[dict], sequence_dirs: Sequence[Path],
                      seconds: float) -> dict[str, dict[str, Any]]:
@@ -109,7 +118,6 @@ def replay_artifacts(artifact_dir: Path, entries: Sequence[dict], sequence_dirs:
         }
     return out
 
-
 def budget_table(train_profile: dict | None, deploy_profile: dict, rresnet_profile: dict, budget: Any,
                  rresnet_budget: Any) -> list[dict]:
     """Our TinyIO, TinyIO_deploy and R-ResNet figures beside the paper's Table I (no train row for a
@@ -119,7 +127,6 @@ def budget_table(train_profile: dict | None, deploy_profile: dict, rresnet_profi
         {"model": "TinyIO_deploy", "ours": deploy_profile, "paper": budget.paper.get("deploy")},
         {"model": "R-ResNet", "ours": rresnet_profile, "paper": rresnet_budget.paper.get("train")},
     ]
-
 
 def deploy(
     checkpoint: str | os.PathLike | None = None, out_dir: str | os.PathLike = "artifacts", *,
@@ -137,7 +144,6 @@ def deploy(
     input, OutputError for an output that cannot be written; check failures are in the report (`passed`,
     `failures`).
     """
-    from .writes import guarded_output
 
     out = Path(out_dir)
     with guarded_output(out, directory=True):  # the export inside re-enters this lock; reports are written after it
@@ -146,20 +152,9 @@ def deploy(
         return _deploy(checkpoint, out, data=data, calib=calib, formats=formats, replay_seconds=replay_seconds,
                        check_seconds=check_seconds, window=window)
 
-
 def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Sequence[str] | None,
             replay_seconds: float, check_seconds: float, window: int | None) -> dict[str, Any]:
     import torch
-
-    from .budget import load_budget
-    from .checkpoint import load_checkpoint
-    from .data.bundled import bundled_sequences_dir
-    from .evaluate import torch_predictor
-    from .export import export_artifacts
-    from .nets import RResNet
-    from .profile import profile_model
-    from .reparam import reparameterize
-    from .verify import verify
 
     torch.set_num_threads(1)  # the fastest on a shared 2-core CPU, and what a phone's inference thread is
     steps: list[dict] = []
@@ -184,9 +179,6 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
 
     from tinyio_runtime.ronin import list_sequences, load_sequences
 
-    from .quantize import default_ate_fn
-    from .verify import crop_sequences
-
     heldout = Path(data) if data else bundled_sequences_dir("heldout")
     # Every held-out sequence, each cut to its first `check_seconds`: the CDFs need them all.
     check_sequences = [crop for seq in load_sequences(heldout)
@@ -210,8 +202,6 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
         note["detail"] = f"{len(replays)} ONNX Runtime artifacts x {len(sequence_dirs)} sequences x {replay_seconds:g} s"
     done(note, "streaming replay")
 
-    from .export.runners import load_runner
-
     x1 = np.zeros((1, ckpt.config.in_channels, ckpt.config.window), np.float32)
     step_seconds = 10 / 200.0
     with step("latency, batch 1, one thread") as note:
@@ -220,8 +210,6 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
         latencies = interleaved_latency_ms({**runners, REFERENCE_RUNNER: ref_predict}, x1)
         ref_latency = latencies.pop(REFERENCE_RUNNER)
     done(note, "latency")
-
-    from .report import write_report
 
     with step("report") as note:
         result = _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seconds,
@@ -233,7 +221,6 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     result["total_seconds"] = time.perf_counter() - started
     result["files"] = write_report(result, out, figures)
     return result
-
 
 def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seconds, budget_rows, steps) -> dict:
     verify_by_name = {a.name: a for a in report.artifacts}
@@ -276,12 +263,8 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
                          "TinyIO_deploy FLOPs fit no layout with its parameter counts (docs/architecture.md)."),
     }
 
-
 def _figures(out: Path, report: Any, sequences: list, ref_predict, manifest: dict) -> dict[str, list[str]]:
     """Trajectory plots (offline RoNIN reconstruction on the checked crops), CDFs and the int8 layer plot."""
-    from .evaluate import predict_trajectory
-    from .export.runners import load_runner
-    from .report import plot_cdf, plot_int8_layers, plot_trajectory
 
     figures: dict[str, list[str]] = {"Trajectories on held-out sequences": [], "CDF across sequences": [],
                                      "int8: per-layer error": []}

@@ -16,8 +16,6 @@ import torch
 from torch import fx, nn
 from torch.fx.passes.shape_prop import ShapeProp
 
-from .nets.blocks import TemporalPool
-
 MB = float(2**20)
 _CONVS = (nn.Conv1d, nn.Conv2d)
 _BATCHNORMS = (nn.BatchNorm1d, nn.BatchNorm2d)
@@ -58,15 +56,16 @@ def count_flops(model: nn.Module, example: torch.Tensor) -> tuple[int, int]:
         elif isinstance(module, _BATCHNORMS):
             totals["flops"] += 4 * output.numel()
             return
-        elif isinstance(module, TemporalPool):
-            totals["flops"] += (inputs[0].shape[-1] + 1) * output.numel()
+        elif hasattr(module, "thop_flops"):  # a module that says what thop counts for it (nets.dpaa.TemporalPool)
+            totals["flops"] += module.thop_flops(inputs, output)
             return
         else:
             return
         totals["flops"] += macs
         totals["macs"] += macs
 
-    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, (*_CONVS, nn.Linear, *_BATCHNORMS, TemporalPool))]
+    handles = [m.register_forward_hook(hook) for m in model.modules()
+               if isinstance(m, (*_CONVS, nn.Linear, *_BATCHNORMS)) or hasattr(m, "thop_flops")]
     try:
         with torch.no_grad():
             model(example)

@@ -10,6 +10,12 @@ from __future__ import annotations
 import os
 from typing import Any
 
+from .checkpoint import Checkpoint, load_checkpoint
+from .export.manifest import MANIFEST_NAME
+from .export.onnx import export_onnx
+from .onnx_file import build_metadata
+from .reparam import reparameterize
+from .util.files import file_sha256
 from .verify import VerifyReport, verify
 
 
@@ -29,7 +35,6 @@ def assert_parity(ckpt: Any, artifacts: str | os.PathLike, *, data: Any = None, 
         )
     return report
 
-
 def swap_in_scaled_model(ckpt: Any, artifact_dir: str | os.PathLike, *, slot: str = "int8",
                          scale: float = 1.08) -> dict:
     """Put a *different* model into an export folder the way a careless or hostile edit would; returns its entry.
@@ -45,11 +50,6 @@ def swap_in_scaled_model(ckpt: Any, artifact_dir: str | os.PathLike, *, slot: st
 
     import numpy as np
     import torch
-
-    from .checkpoint import Checkpoint, file_sha256, load_checkpoint
-    from .export.manifest import MANIFEST_NAME
-    from .export.onnx import build_metadata, export_onnx
-    from .reparam import reparameterize
 
     loaded = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
     deploy = loaded.model if loaded.form == "deploy" else reparameterize(loaded.model)

@@ -18,21 +18,21 @@ import numpy as np
 import torch
 from torch import nn
 
-from .checkpoint import atomic_write, save_checkpoint
+from .checkpoint import save_checkpoint
 from .console import Progress, info
 from .data.windows import WindowSet, rotate_horizontally
 from .nets import ModelConfig, build_model, default_config
+from .util.files import atomic_write
+from .writes import guarded_output
 
 
 class TrainInputError(ValueError):
     """Training cannot start as asked (no resume state, an output in the way, an unusable .resume): exit 2."""
 
-
 # what a `.resume` file holds (written by `train` below), checked before anything is loaded from it
 _RESUME_FIELDS = {"settings": dict, "model": dict, "optimizer": dict, "scheduler": dict, "torch_rng": torch.Tensor,
                   "state": dict}
 _STATE_FIELDS = {"epoch": int, "best_val": float, "history": list}
-
 
 def load_resume_state(path: Path) -> dict[str, Any]:
     """The contents of a `.resume` file, weights-only and checked field by field (TrainInputError otherwise)."""
@@ -56,7 +56,6 @@ def load_resume_state(path: Path) -> dict[str, Any]:
                               f"{', '.join(bad[:6])}); {hint}")
     return saved
 
-
 def _check_start(out: Path, resume_path: Path, resume: bool, force: bool) -> None:
     if resume and not resume_path.is_file():
         raise TrainInputError(f"--resume: no resume state {resume_path} (nothing to continue"
@@ -66,7 +65,6 @@ def _check_start(out: Path, resume_path: Path, resume: bool, force: bool) -> Non
         for path in (out, resume_path):
             if path.exists():
                 raise TrainInputError(f"{path} exists; pass --force to start over (or --resume to continue its run)")
-
 
 @dataclass(frozen=True)
 class TrainSettings:
@@ -81,7 +79,6 @@ class TrainSettings:
     threads: int = 1
     max_batches_per_epoch: int | None = None  # cap for quick runs (tests, smoke checks)
 
-
 def _evaluate_loss(model: nn.Module, data: WindowSet, batch_size: int) -> float:
     model.eval()
     total, count = 0.0, 0
@@ -91,7 +88,6 @@ def _evaluate_loss(model: nn.Module, data: WindowSet, batch_size: int) -> float:
             total += float(nn.functional.mse_loss(model(torch.from_numpy(x)), torch.from_numpy(y), reduction="sum"))
             count += y.size
     return total / max(count, 1)
-
 
 def train(
     train_data: WindowSet, val_data: WindowSet, out: str | os.PathLike, settings: TrainSettings,
@@ -110,7 +106,6 @@ def train(
         raise ValueError("training needs at least one training and one validation window")
     out = Path(out)
     resume_path = out.with_name(out.name + ".resume")
-    from .writes import guarded_output
 
     # the lock on `out` covers its `.resume` too; a checkpoint and a resume state: about 4 x the weights each
     with guarded_output(out, directory=False, needed_bytes=16 * sum(p.numel() for p in build_model(config).parameters())
@@ -118,7 +113,6 @@ def train(
         _check_start(out, resume_path, resume, force)
         return _train(train_data, val_data, out, resume_path, settings, resume=resume, provenance=provenance,
                       progress=progress, config=config, init_state=init_state)
-
 
 def _train(train_data: WindowSet, val_data: WindowSet, out: Path, resume_path: Path, settings: TrainSettings, *,
            resume: bool, provenance: dict[str, Any] | None, progress: bool | None,

@@ -30,7 +30,6 @@ Artifacts the manifest lists as failed fail here too; skipped ones are reported 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import json
 import os
 import time
@@ -41,23 +40,33 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from ._version import __version__
+from .artifact_contents import identity_problems, read_contents
+from .budget import check_budget, load_budget
+from .checkpoint import Checkpoint, load_checkpoint
+from .console import step
+from .data.bundled import bundled_sequences_dir
+from .data.check_windows import WINDOW_STEP, NoUsableWindows, crop_sequences, edge_case_windows, select_windows
+from .evaluate import evaluate_sequences, torch_predictor
+from .export.formats import DEFAULT_REQUIRED, FORMATS, arch_named_by, operator_config_path, parse_formats
+from .export.formats import slot as slot_of
+from .nets import config_to_dict
+from .profile import profile_model
+from .reparam import reparameterize
+from .util.errors import change_pct, first_line
+from .util.files import file_sha256
+from .util.runners import load_runner
+from .verify_report import junit_xml, markdown, terminal
+from .verify_rules import effective_bounds, int8_error_figures, tolerance_problems, typical_speed
+from .writes import atomic_write_text
 
 MANIFEST_NAME = "manifest.json"
-GRAVITY = 9.80665
-ACCEL_FULL_SCALE = 16 * GRAVITY  # +-16 g, m/s^2 (156.9)
-GYRO_FULL_SCALE = float(np.deg2rad(2000.0))  # +-2000 deg/s, rad/s (34.9)
 
 # The bounds by precision are the project's (verify_rules); a manifest can only tighten them.
 REL_FLOOR = 1e-3  # m/s: relative errors are |dv| / max(|v_ref|, REL_FLOOR), per component (as the manifest's)
 PRECISIONS = ("fp32", "fp16", "int8")
 
-_STEP_FRAMES = 10
-_CANDIDATE_STEP = 50  # window spacing when picking the tensor-check windows
-
-
 class VerifyInputError(Exception):
     """Input that cannot be verified at all (missing/invalid manifest, no data): exit code 2."""
-
 
 # ----------------------------------------------------------------------------------------- results
 @dataclass
@@ -77,7 +86,6 @@ class Check:
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "status": self.status, "message": self.message, "details": _plain(self.details),
                 "seconds": round(self.seconds, 3)}
-
 
 @dataclass
 class ArtifactResult:
@@ -109,7 +117,6 @@ class ArtifactResult:
                 "path": self.path, "size_bytes": self.size_bytes, "status": self.status, "passed": self.passed,
                 "checks": [c.to_dict() for c in self.checks]}
 
-
 @dataclass
 class BudgetResult:
     arch: str
@@ -124,7 +131,6 @@ class BudgetResult:
     def to_dict(self) -> dict[str, Any]:
         return {"arch": self.arch, "budget_file": self.budget_file, "passed": self.passed,
                 "deploy_profile": _plain(self.deploy_profile), "checks": _plain(self.checks)}
-
 
 @dataclass
 class VerifyReport:
@@ -176,9 +182,6 @@ class VerifyReport:
 
     def to_junit(self, path: str | os.PathLike | None = None) -> str:
         """JUnit XML (one testcase per artifact per check, plus checkpoint and budget); written to `path` if given."""
-        from .verify_report import junit_xml
-
-        from .writes import atomic_write_text
 
         text = junit_xml(self)
         if path is not None:
@@ -186,19 +189,15 @@ class VerifyReport:
         return text
 
     def to_markdown(self) -> str:
-        from .verify_report import markdown
 
         return markdown(self)
 
     def format_table(self) -> str:
-        from .verify_report import terminal
 
         return terminal(self)
 
-
 def _fmt_metric(metric: str, value: float) -> str:
     return f"{value:.3f} MB" if metric == "peak_memory_mb" else f"{int(value):,}"
-
 
 def _plain(obj: Any) -> Any:
     """JSON-safe copy (numpy scalars/arrays, paths, non-finite floats as strings)."""
@@ -215,7 +214,6 @@ def _plain(obj: Any) -> Any:
     if isinstance(obj, Path):
         return str(obj)
     return obj
-
 
 # ---------------------------------------------------------------------------------------- manifest
 def read_manifest(artifact_dir: str | os.PathLike) -> dict[str, Any]:
@@ -237,7 +235,6 @@ def read_manifest(artifact_dir: str | os.PathLike) -> dict[str, Any]:
         raise VerifyInputError(f"{path}: invalid manifest: {'; '.join(problems)}")
     return manifest
 
-
 def _files_problems(m: Mapping[str, Any], directory: Path) -> list[str]:
     """The manifest's `files` (every other file the export wrote, hashed): a list of {path, sha256} inside."""
     files = m.get("files", [])
@@ -251,9 +248,7 @@ def _files_problems(m: Mapping[str, Any], directory: Path) -> list[str]:
             problems.append(f"files[{i}]: path {item['path']!r} leaves the artifact directory")
     return problems
 
-
 def _manifest_problems(m: Any, directory: Path) -> list[str]:
-    from .verify_rules import tolerance_problems
 
     if not isinstance(m, dict):
         return ["not a JSON object"]
@@ -286,91 +281,11 @@ def _manifest_problems(m: Any, directory: Path) -> list[str]:
             problems.append(f"{key} is not a list")
     return problems
 
-
 # ------------------------------------------------------------------------------------------ inputs
-def edge_case_windows(window: int = 200, in_channels: int = 6) -> tuple[list[str], np.ndarray]:
-    """Named edge-case windows (channels: gyro xyz rad/s, accel xyz m/s^2), float32 (E, 6, window)."""
-    if in_channels != 6:
-        return [], np.zeros((0, in_channels, window), np.float32)
-    g, a = GYRO_FULL_SCALE, ACCEL_FULL_SCALE
-    half = window // 2
-    rest = np.array([0, 0, 0, 0, 0, GRAVITY])
-    cases: list[tuple[str, np.ndarray]] = []
-
-    def const(values: Sequence[float]) -> np.ndarray:
-        return np.repeat(np.asarray(values, np.float64)[:, None], window, axis=1)
-
-    def step(before: Sequence[float], after: Sequence[float]) -> np.ndarray:
-        w = const(before)
-        w[:, half:] = np.asarray(after, np.float64)[:, None]
-        return w
-
-    cases.append(("zeros", const([0] * 6)))
-    cases.append(("accel +16 g", const([0, 0, 0, a, a, a])))
-    cases.append(("accel -16 g", const([0, 0, 0, -a, -a, -a])))
-    cases.append(("gyro +2000 dps", const([g, g, g, 0, 0, GRAVITY])))
-    cases.append(("gyro -2000 dps", const([-g, -g, -g, 0, 0, GRAVITY])))
-    cases.append(("all saturated, mixed signs", const([g, -g, g, -a, a, -a])))
-    cases.append(("step: rest -> walking turn", step(rest, [0, 0, np.pi, 3.0, 1.0, GRAVITY + 2.0])))
-    cases.append(("step: accel -16 g -> +16 g", step([0, 0, 0, -a, -a, -a], [0, 0, 0, a, a, a])))
-    names = [n for n, _ in cases]
-    return names, np.stack([w for _, w in cases]).astype(np.float32)
-
-
-def select_windows(sequences: Sequence[Any], window: int, count: int, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
-    """A fixed set of real windows: those holding each channel's min and max, plus a seeded sample."""
-    from tinyio_runtime.ronin import make_windows
-
-    parts = [make_windows(seq, window, _CANDIDATE_STEP)[0] for seq in sequences]
-    parts = [p for p in parts if len(p)]
-    if not parts:
-        raise VerifyInputError(f"no sequence is longer than one window ({window} frames)")
-    pool = np.concatenate(parts)
-    extremes = sorted({int(i) for i in np.argmax(pool.max(axis=2), axis=0)} | {int(i) for i in np.argmin(pool.min(axis=2), axis=0)})
-    rest = np.setdiff1d(np.arange(len(pool)), extremes)
-    rng = np.random.default_rng(seed)
-    sample = rng.choice(rest, size=min(max(count - len(extremes), 0), len(rest)), replace=False) if len(rest) else rest
-    chosen = np.array(sorted(set(extremes) | {int(i) for i in sample}), dtype=np.int64)
-    x = np.ascontiguousarray(pool[chosen], dtype=np.float32)
-    info = {
-        "windows": int(len(x)), "seed": seed, "candidate_step_frames": _CANDIDATE_STEP, "candidates": int(len(pool)),
-        "channel_min": x.min(axis=(0, 2)).round(4).tolist(), "channel_max": x.max(axis=(0, 2)).round(4).tolist(),
-        "description": f"{len(extremes)} windows holding each channel's min/max plus a sample (seed {seed}) "
-                       f"of the windows every {_CANDIDATE_STEP} frames of {len(sequences)} sequences",
-    }
-    return x, info
-
-
-def crop_sequences(sequences: Sequence[Any], seconds: float, window: int) -> list[Any]:
-    """About `seconds` of data in all: up to seconds/45 sequences, evenly spread, each cropped to an equal share."""
-    usable = [s for s in sequences if s.n_frames > window + 2 * _STEP_FRAMES]
-    if not usable or seconds <= 0:
-        return []
-    n = max(1, min(len(usable), int(seconds // 45) or 1))
-    picks = [usable[i] for i in sorted({int(round(v)) for v in np.linspace(0, len(usable) - 1, n)})]
-    share = seconds / len(picks)
-    out = []
-    for seq in picks:
-        rate = (seq.n_frames - 1) / max(seq.duration, 1e-9)
-        frames = max(window + 2 * _STEP_FRAMES + 1, int(round(share * rate)))
-        out.append(_crop(seq, frames) if frames < seq.n_frames else seq)
-    return out
-
-
-def _crop(seq: Any, frames: int) -> Any:
-    changes = {}
-    for f in dataclasses.fields(seq):
-        value = getattr(seq, f.name)
-        if isinstance(value, np.ndarray) and value.ndim >= 1 and len(value) == seq.n_frames:
-            changes[f.name] = value[:frames].copy()
-    return dataclasses.replace(seq, **changes)
-
-
 def _load_sequences(data: Any) -> tuple[list[Any], str]:
     from tinyio_runtime.ronin import SequenceFormatError, load_sequences
 
     if data is None:
-        from .data.bundled import bundled_sequences_dir
 
         data = bundled_sequences_dir("heldout")
     if isinstance(data, (str, os.PathLike)):
@@ -383,7 +298,6 @@ def _load_sequences(data: Any) -> tuple[list[Any], str]:
         raise VerifyInputError("no sequences given")
     return seqs, f"{len(seqs)} sequences given in memory"
 
-
 # ----------------------------------------------------------------------------------------- helpers
 def _torch_run(model: Any, x: np.ndarray, dtype: Any, batch: int = 256) -> np.ndarray:
     import torch
@@ -394,7 +308,6 @@ def _torch_run(model: Any, x: np.ndarray, dtype: Any, batch: int = 256) -> np.nd
             out.append(model(torch.from_numpy(x[i:i + batch]).to(dtype)).double().numpy())
     return np.concatenate(out) if out else np.zeros((0, 2))
 
-
 def _errors(y: np.ndarray, ref: np.ndarray) -> dict[str, float]:
     d = np.abs(np.asarray(y, np.float64) - ref)
     rel = d / np.maximum(np.abs(ref), REL_FLOOR)
@@ -402,18 +315,11 @@ def _errors(y: np.ndarray, ref: np.ndarray) -> dict[str, float]:
     return {"max_abs": float(d.max()) if d.size else 0.0, "mean_abs": float(d.mean()) if d.size else 0.0,
             "max_rel": float(rel.max()) if rel.size else 0.0, "max_scaled": float(scaled.max()) if scaled.size else 0.0}
 
-
 def _timed(fn: Callable[[], Check]) -> Check:
     start = time.perf_counter()
     check = fn()
     check.seconds = time.perf_counter() - start
     return check
-
-
-def _first_line(exc: BaseException) -> str:
-    lines = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {lines[0][:300]}" if lines else type(exc).__name__
-
 
 class _Recorder:
     """A predictor wrapper that keeps what it returned (to compare per-window velocities afterwards)."""
@@ -429,10 +335,8 @@ class _Recorder:
     def all(self) -> np.ndarray:
         return np.concatenate(self.outputs) if self.outputs else np.zeros((0, 2))
 
-
 # ------------------------------------------------------------------------------------------ checks
 def _source_check(ckpt: Any, manifest: Mapping[str, Any]) -> Check:
-    from .nets import config_to_dict
 
     src = manifest["source_checkpoint"]
     problems = []
@@ -451,13 +355,10 @@ def _source_check(ckpt: Any, manifest: Mapping[str, Any]) -> Check:
         return Check("checkpoint", "failed", "; ".join(problems), details)
     return Check("checkpoint", "passed", f"sha256 and config match the manifest ({ckpt.sha256[:12]}…)", details)
 
-
 def _norm(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
-
 def _file_check(entry: Mapping[str, Any], directory: Path) -> Check:
-    from .checkpoint import file_sha256
 
     path = directory / entry["path"]
     if not path.is_file():
@@ -471,17 +372,13 @@ def _file_check(entry: Mapping[str, Any], directory: Path) -> Check:
                                        f"({path.name}, {size:,} bytes)", details)
     return Check("file", "passed", f"sha256 matches the manifest ({sha[:12]}…)", details)
 
-
 def _bounds(entry: Mapping[str, Any], speed: float | None = None) -> tuple[dict[str, float], list[str]]:
     """The project's bounds for the entry's precision, tightened (never loosened) by its manifest tolerance."""
-    from .verify_rules import effective_bounds
 
     return effective_bounds(entry["precision"], entry.get("tolerance"), speed)
 
-
 def _tensor_check(entry: Mapping[str, Any], runner: Callable, x_real: np.ndarray, x_edge: np.ndarray,
                   edge_names: list[str], ref: Mapping[str, np.ndarray]) -> Check:
-    from .verify_rules import int8_error_figures, typical_speed
 
     precision = entry["precision"]
     speed = typical_speed(ref["real32"])
@@ -543,25 +440,23 @@ def _tensor_check(entry: Mapping[str, Any], runner: Callable, x_real: np.ndarray
     return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:g} m/s (vs float64 "
                                       f"{real64['max_abs']:.3g}){edge_note}{warn}", details)
 
-
 def _trajectory_check(entry: Mapping[str, Any], runner: Callable, sequences: Sequence[Any], ref: Mapping[str, Any],
                       window: int) -> Check:
-    from .evaluate import evaluate_sequences
 
     if not sequences:
         return Check("trajectories", "skipped", "no sequence longer than a window")
     recorder = _Recorder(runner)
-    result = evaluate_sequences(recorder, sequences, window, _STEP_FRAMES)
+    result = evaluate_sequences(recorder, sequences, window, WINDOW_STEP)
     bounds, notes = _bounds(entry)
     bound = bounds["ate_change_pct"]
     ref_mean = ref["mean"]
-    change = {k: _change_pct(result["mean"][k], ref_mean[k]) for k in ("ate", "rte", "pde")}
+    change = {k: change_pct(result["mean"][k], ref_mean[k]) for k in ("ate", "rte", "pde")}
     per_seq = []
     for mine, theirs in zip(result["sequences"], ref["sequences"]):
         per_seq.append({"sequence": mine["sequence"], "frames": mine["frames"],
                         **{k: mine[k] for k in ("ate", "rte", "pde")},
                         **{f"ref_{k}": theirs[k] for k in ("ate", "rte", "pde")},
-                        "ate_change_pct": _change_pct(mine["ate"], theirs["ate"])})
+                        "ate_change_pct": change_pct(mine["ate"], theirs["ate"])})
     velocity = _errors(recorder.all(), ref["velocities"]) if len(recorder.all()) == len(ref["velocities"]) else {}
     details = {"mean": result["mean"], "reference_mean": ref_mean, "change_pct": change, "ate_change_pct": change["ate"],
                "bound_pct": bound, "rule": "either way", "sequences": per_seq, "warnings": notes,
@@ -575,26 +470,13 @@ def _trajectory_check(entry: Mapping[str, Any], runner: Callable, sequences: Seq
     return Check("trajectories", "passed", f"ATE {result['mean']['ate']:.4f} m, change {round(ate_change, 3) + 0.0:+.3f} % "
                                            f"(bound ±{bound:g} %){warn}", details)
 
-
-def _change_pct(value: float, reference: float) -> float:
-    if not np.isfinite(value):
-        return float("inf")
-    if reference == 0:
-        return 0.0 if value == 0 else float("inf")
-    return 100.0 * (value - reference) / reference
-
-
 def _budget(ckpt: Any, budget: Any) -> BudgetResult:
-    from .budget import check_budget, load_budget
-    from .profile import profile_model
-    from .reparam import reparameterize
 
     deploy = ckpt.model if ckpt.form == "deploy" else reparameterize(ckpt.model)
     profile = profile_model(deploy).as_dict()
     b = load_budget(budget, arch=ckpt.config.arch)
     return BudgetResult(arch=ckpt.config.arch, budget_file=str(b.path), deploy_profile=profile,
                         checks=check_budget(profile, b))
-
 
 # --------------------------------------------------------------------------------------------- API
 def verify(
@@ -627,13 +509,9 @@ def verify(
     finally:
         torch.set_num_threads(previous_threads)
 
-
 def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: Any, windows: int, seed: int,
             trajectory_seconds: float, names: Iterable[str] | None, progress: bool,
             require: list[str]) -> VerifyReport:
-    from .checkpoint import Checkpoint, load_checkpoint
-    from .console import step
-    from .export.runners import load_runner
 
     import torch
 
@@ -650,7 +528,10 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
 
     with step("reading data and picking inputs", quiet) as note:
         sequences, data_label = _load_sequences(data)
-        x_real, inputs = select_windows(sequences, window, windows, seed)
+        try:
+            x_real, inputs = select_windows(sequences, window, windows, seed)
+        except NoUsableWindows as exc:
+            raise VerifyInputError(str(exc)) from None
         edge_names, x_edge = edge_case_windows(window, config.in_channels)
         traj_seqs = crop_sequences(sequences, trajectory_seconds, window)
         inputs.update({"data": data_label, "edge_cases": edge_names,
@@ -664,10 +545,9 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
         ref = {"real32": _torch_run(model, x_real, torch.float32), "real64": _torch_run(model64, x_real, torch.float64),
                "edge32": _torch_run(model, x_edge, torch.float32), "edge64": _torch_run(model64, x_edge, torch.float64)}
         del model64
-        from .evaluate import evaluate_sequences, torch_predictor
 
         recorder = _Recorder(torch_predictor(model))
-        ref_traj = evaluate_sequences(recorder, traj_seqs, window, _STEP_FRAMES) if traj_seqs else {"mean": {}, "sequences": []}
+        ref_traj = evaluate_sequences(recorder, traj_seqs, window, WINDOW_STEP) if traj_seqs else {"mean": {}, "sequences": []}
         ref_traj["velocities"] = recorder.all()
         reference = {
             "model": f"{ckpt.form}-form checkpoint model, eval mode, torch {torch.__version__}",
@@ -695,7 +575,7 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
                 try:
                     runner = load_runner(entry, directory)
                 except Exception as exc:  # a corrupt file, a runtime that cannot load it
-                    res.checks.append(Check("tensors", "failed", f"cannot load in {entry['runtime']}: {_first_line(exc)}"))
+                    res.checks.append(Check("tensors", "failed", f"cannot load in {entry['runtime']}: {first_line(exc)}"))
             else:
                 res.checks.append(Check("tensors", "skipped", "not run: artifact file missing"))
             if runner is not None:
@@ -739,16 +619,12 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
         seconds=time.perf_counter() - start,
     )
 
-
-DEFAULT_REQUIRED = ("onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16")  # executorch is an optional extra
 # an unexpected file with one of these suffixes is a model (or builds a runtime) that no check has seen: a failure
 MODEL_SUFFIXES = (".onnx", ".ort", ".pt", ".pth", ".ptl", ".pte", ".tflite", ".mlmodel", ".config")
-
 
 def required_formats(require: Iterable[str] | str | None, names: Iterable[str] | None = None) -> list[str]:
     """The formats a manifest must hold: `require` (names, a comma list, 'all', or 'none'), else `names`, else
     DEFAULT_REQUIRED. VerifyInputError for an unknown name."""
-    from .export.manifest import parse_formats
 
     if require is None:
         return list(names) if names is not None else list(DEFAULT_REQUIRED)
@@ -758,7 +634,6 @@ def required_formats(require: Iterable[str] | str | None, names: Iterable[str] |
         return parse_formats(require)
     except ValueError as exc:
         raise VerifyInputError(f"--require: {exc}") from None
-
 
 def _required_results(manifest: Mapping[str, Any], require: Sequence[str]) -> list[ArtifactResult]:
     """A failed `export` check for every required format the manifest lacks, and one for an empty manifest."""
@@ -775,10 +650,8 @@ def _required_results(manifest: Mapping[str, Any], require: Sequence[str]) -> li
     return [ArtifactResult(name=name, format="-", precision="-", runtime="-", path="-", size_bytes=None,
                            checks=[Check("export", "failed", message)]) for name, message in out]
 
-
 def _folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResult:
     """Every file in the folder is the manifest, an artifact, or one of its hashed `files`; others are named."""
-    from .checkpoint import file_sha256
 
     known = {MANIFEST_NAME} | {a["path"] for a in manifest["artifacts"]}
     problems, warnings, checked = [], [], []
@@ -810,14 +683,12 @@ def _folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResu
     return ArtifactResult(name="folder", format="-", precision="-", runtime="-", path=".", size_bytes=None,
                           checks=[check])
 
-
 def _contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any]) -> Check:
     """Precision, input shape and graph form read from the file, against its manifest entry and its slot.
 
     The slot is the exporter's for the manifest's architecture (`source_checkpoint.arch`, else the
     checkpoint's), file name included: `rresnet.*` in a TinyIO manifest, or `tinyio.*` in an R-ResNet one, fails.
     """
-    from .artifact_contents import identity_problems, read_contents
 
     path = directory / entry["path"]
     if not path.is_file():
@@ -827,7 +698,7 @@ def _contents_check(entry: Mapping[str, Any], directory: Path, config: Any, mani
     try:
         facts = read_contents(path, entry["runtime"])
     except Exception as exc:  # not the format it claims to be
-        return Check("contents", "failed", f"cannot read {path.name} as {entry['format']}: {_first_line(exc)}")
+        return Check("contents", "failed", f"cannot read {path.name} as {entry['format']}: {first_line(exc)}")
     problems += identity_problems(entry, slot, facts, config, manifest["source_checkpoint"].get("sha256"))
     details = {k: v for k, v in facts.items() if k != "metadata"}
     if problems:
@@ -837,13 +708,11 @@ def _contents_check(entry: Mapping[str, Any], directory: Path, config: Any, mani
     shape = f"batch {facts.get('batch', '?')}, window {facts.get('window', '?')}"
     return Check("contents", "passed", f"{facts['precision']}, {shape} as the slot and the manifest say", details)
 
-
 def _slot_problems(entry: Mapping[str, Any], arch: str) -> tuple[dict[str, Any] | None, list[str]]:
     """The exporter's slot for `entry` in an `arch` export, and how the entry differs from it (one line each)."""
-    from .export.manifest import ARTIFACTS, arch_named_by, operator_config_path, slot as slot_of
 
-    if entry["name"] not in ARTIFACTS:
-        return None, [f"{entry['name']!r} is not a slot of the exporter ({', '.join(ARTIFACTS)})"]
+    if entry["name"] not in FORMATS:
+        return None, [f"{entry['name']!r} is not a slot of the exporter ({', '.join(FORMATS)})"]
     try:
         slot = slot_of(entry["name"], arch)
     except ValueError as exc:  # an architecture the exporter has no file names for
@@ -863,68 +732,8 @@ def _slot_problems(entry: Mapping[str, Any], arch: str) -> tuple[dict[str, Any] 
         problems.append(f"its operator config {config_name} is not the {arch} export's {operator_config_path(arch)}")
     return slot, problems
 
-
 def _guarded(name: str, fn: Callable[[], Check]) -> Check:
     try:
         return fn()
     except Exception as exc:  # the runtime raised on our inputs: that is a failed check, not a crash
-        return Check(name, "failed", f"runtime error: {_first_line(exc)}")
-
-
-# --------------------------------------------------------------------------------------------- CLI
-def _cmd_verify(args: Any) -> int:
-    from .checkpoint import load_checkpoint
-    from .cli import EXIT_CHECK_FAILED, EXIT_OK, UsageError, output_file
-
-    for flag, path in (("--junit", args.junit), ("--report", args.report)):
-        if path:
-            output_file(path, flag, parent_made=True)  # a directory is refused before the checks run, not after
-    checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
-    try:
-        report = verify(checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
-                        windows=args.windows, trajectory_seconds=args.seconds, threads=args.threads,
-                        progress=not args.json, require=args.require)
-    except VerifyInputError as exc:
-        raise UsageError(str(exc)) from None
-    if args.junit:
-        report.to_junit(args.junit)
-    if args.report:
-        from .writes import atomic_write_text
-
-        atomic_write_text(args.report, report.to_markdown())
-    if args.json:
-        print(report.to_json())
-    else:
-        print(report.format_table())
-    return EXIT_OK if report.passed else EXIT_CHECK_FAILED
-
-
-def register(subparsers: Any) -> None:
-    """Add the `verify` subcommand to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "verify", help="parity (tensors, trajectories), file hashes and budget of every exported artifact",
-        description="Run every artifact of an export folder in its own runtime and compare it with the checkpoint: "
-                    "sha256 against the manifest, velocities on real windows and edge cases (float32 and float64 "
-                    "references), ATE/RTE/PDE of reconstructed trajectories, and the deploy model's budget. "
-                    "Exit 0 all passed, 1 a check failed, 2 unusable input.")
-    p.add_argument("checkpoint", help="the checkpoint the artifacts were exported from (.pt/.pth)")
-    p.add_argument("artifact_dir", help="the export folder (holds manifest.json)")
-    p.add_argument("--data", help="RoNIN-layout sequences (default: the bundled synthetic held-out sequences)")
-    p.add_argument("--budget", help="budget TOML (default: models/<arch>/budget.toml)")
-    from .cli import finite_float, int_at_least  # the CLI is loaded by the time it registers us
-    from .limits import MAX_WINDOW
-
-    p.add_argument("--windows", type=int_at_least(1), default=256, help="real windows in the tensor check (default 256)")
-    p.add_argument("--seconds", type=finite_float(0.0, inclusive_low=True), default=180.0,
-                   help="seconds of data per artifact in the trajectory check")
-    p.add_argument("--threads", type=int_at_least(1, 1024), default=1,
-                   help="torch threads (1 is fastest on a shared 2-core CPU)")
-    p.add_argument("--require", metavar="FORMATS",
-                   help="formats the folder must hold, a comma list, 'all' or 'none' (default: every format the "
-                        f"exporter always writes: {','.join(DEFAULT_REQUIRED)})")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--junit", metavar="FILE", help="write a JUnit XML file (for CI test reporters)")
-    p.add_argument("--report", metavar="FILE.md", help="write a Markdown report")
-    p.add_argument("--window", type=int_at_least(2, MAX_WINDOW), metavar="N",
-                   help="window length of a checkpoint without our config (default: RoNIN's config.json)")
-    p.set_defaults(func=_cmd_verify)
+        return Check(name, "failed", f"runtime error: {first_line(exc)}")

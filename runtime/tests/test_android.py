@@ -5,11 +5,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from android_logs import T0_MS, G, sensor_values, walk, write_log
 
 from tinyio_runtime import android, frames
 from tinyio_runtime.io import RecordingError, read_recording, write_recording_csv
-
-from android_logs import G, T0_MS, sensor_values, walk, write_log
 
 SHARED = Path(os.environ.get("TINYIO_INDOOR_DATA", Path(__file__).resolve().parents[3] / "shared" / "data"
                              / "indoor-location-2020"))

@@ -1,14 +1,13 @@
 """model_features / model_windows give training exactly the input the streaming reckoner gives the model."""
 import numpy as np
 import pytest
+from android_logs import T0_MS, write_log
+from onnx_models import conv_model
 
 from tinyio_runtime import frames
 from tinyio_runtime.io import read_recording
 from tinyio_runtime.reckoner import DeadReckoner, model_features, model_windows
 from tinyio_runtime.resample import resample
-
-from android_logs import T0_MS, write_log
-from onnx_models import conv_model
 
 
 class _SpySession:

@@ -7,12 +7,11 @@ import numpy as np
 import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
+from onnx_models import save_model
 
 from tinyio_runtime import frames
 from tinyio_runtime.model import ModelMetadataError, load_session, read_model_info, run_windows
 from tinyio_runtime.reckoner import DeadReckoner, reckon_offline, to_model_frame
-
-from onnx_models import save_model
 
 META = {
     "tinyio.window": "200", "tinyio.step": "10", "tinyio.sample_rate_hz": "200",

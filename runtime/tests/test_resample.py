@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
+from onnx_models import conv_model
 
 from tinyio_runtime import frames
 from tinyio_runtime.reckoner import DeadReckoner, to_model_frame
 from tinyio_runtime.resample import SLERP_DOT_THRESHOLD, StreamResampler, grid_count, resample, slerp_arrays
-
-from onnx_models import conv_model
 
 X_AXIS = np.array([1.0, 0.0, 0.0])
 

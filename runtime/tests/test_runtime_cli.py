@@ -8,14 +8,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from onnx_models import conv_model
 
 from tinyio_runtime import frames, metrics
 from tinyio_runtime.cli import main
-from tinyio_runtime.io import (RecordingError, read_recording, read_trajectory_csv, write_recording_csv,
-                               write_trajectory_csv)
+from tinyio_runtime.io import (
+    RecordingError,
+    read_recording,
+    read_trajectory_csv,
+    write_recording_csv,
+    write_trajectory_csv,
+)
 from tinyio_runtime.reckoner import reckon_offline
-
-from onnx_models import conv_model
 
 RUNTIME_DIR = Path(__file__).resolve().parents[1]
 META = {"tinyio.window": "200", "tinyio.step": "10", "tinyio.sample_rate_hz": "200",

@@ -3,14 +3,13 @@ import json
 
 import numpy as np
 import pytest
+from android_logs import write_log
+from onnx_models import conv_model
 
 from tinyio_runtime import metrics
 from tinyio_runtime.cli import main
 from tinyio_runtime.io import read_recording, read_trajectory_csv
 from tinyio_runtime.reckoner import reckon_offline
-
-from android_logs import write_log
-from onnx_models import conv_model
 
 
 @pytest.fixture(scope="module")

@@ -72,6 +72,19 @@ class ModelInfo:
         return self.window / self.sample_rate_hz
 
 
+def session_options(threads: int = 1, *, optimize: bool = True) -> ort.SessionOptions:
+    """The options of every session this project opens: ``threads`` intra-op threads, one inter-op thread,
+    sequential execution, errors only in the log; ``optimize=False`` runs the graph as written (no fusions)."""
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = int(threads)
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    so.log_severity_level = 3
+    if not optimize:
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
+    return so
+
+
 def load_session(path, providers: Optional[Sequence] = None, threads: int = 1) -> ort.InferenceSession:
     """Open ``path`` as an ONNX Runtime session.
 
@@ -86,11 +99,7 @@ def load_session(path, providers: Optional[Sequence] = None, threads: int = 1) -
     threads = int(threads)
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    so.log_severity_level = 3
+    so = session_options(threads)
     if providers is None:
         providers = ["CPUExecutionProvider"]
     try:

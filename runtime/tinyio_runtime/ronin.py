@@ -28,12 +28,12 @@ Quaternions are ``(w, x, y, z)``. ``h5py`` is imported lazily (install the
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
 import shutil
 import uuid
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional

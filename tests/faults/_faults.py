@@ -7,8 +7,8 @@ from pathlib import Path
 
 from test_export import small_export  # noqa: F401  (one export per session, shared with tests/test_export.py)
 
-from tinyio_export.checkpoint import file_sha256
 from tinyio_export.cli import main
+from tinyio_export.util.files import file_sha256
 
 FAST = ["--windows", "64", "--seconds", "40"]
 

@@ -3,11 +3,10 @@ import tempfile
 from pathlib import Path
 
 import pytest
+from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 from tinyio_export import save_checkpoint
 from tinyio_export.data.simulate import check_simulation_size, simulate_dataset
-
-from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 pytest.importorskip("h5py")
 

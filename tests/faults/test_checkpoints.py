@@ -5,12 +5,11 @@ import sys
 
 import pytest
 import torch
+from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 from tinyio_export import CheckpointError, RResNet, TinyIO, TinyIOConfig, load_checkpoint, save_checkpoint
 from tinyio_export.checkpoint import FORMAT_NAME
 from tinyio_export.nets import RResNetConfig, config_to_dict
-
-from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)

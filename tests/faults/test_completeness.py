@@ -6,7 +6,6 @@ unnoticed, an emptied manifest printed "PASSED: every check", `tinyio.required_o
 import shutil
 
 import pytest
-
 from _faults import copy_export, entry, one_line_error, read_manifest, verify_cli, write_manifest
 
 

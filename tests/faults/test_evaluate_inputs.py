@@ -6,12 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 from tinyio_export.data.simulate import simulate_dataset
 from tinyio_export.evaluate import evaluate_sequences, predictor_for
 from tinyio_runtime import ronin
-
-from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "runtime" / "tests"))
 from onnx_models import conv_model, save_model  # noqa: E402

@@ -8,12 +8,12 @@ import math
 
 import numpy as np
 import pytest
-
-from tinyio_export.testing import swap_in_scaled_model
-from tinyio_export.verify import _trajectory_check, crop_sequences
-from tinyio_export.verify_rules import effective_bounds, int8_error_figures, project_bounds, tolerance_problems
-
 from _faults import copy_export, entry, one_line_error, verify_cli, write_manifest
+
+from tinyio_export.data.check_windows import crop_sequences
+from tinyio_export.testing import swap_in_scaled_model
+from tinyio_export.verify import _trajectory_check
+from tinyio_export.verify_rules import effective_bounds, int8_error_figures, project_bounds, tolerance_problems
 
 
 @pytest.mark.parametrize("slot,key,value", [
@@ -39,7 +39,7 @@ def test_a_looser_tolerance_is_ignored_and_said_so(tmp_path, capsys):
     import onnx
     from onnx import numpy_helper
 
-    from tinyio_export.checkpoint import file_sha256
+    from tinyio_export.util.files import file_sha256
 
     ckpt, art, manifest = copy_export(tmp_path)
     path = art / entry(manifest, "onnx")["path"]
@@ -102,9 +102,8 @@ def test_int8_trajectory_bound_is_two_sided(heldout_crops):
 
 @pytest.fixture(scope="module")
 def heldout_crops():
-    from tinyio_runtime.ronin import load_sequences
-
     from tinyio_export.data.bundled import bundled_sequences_dir
+    from tinyio_runtime.ronin import load_sequences
 
     return crop_sequences(load_sequences(bundled_sequences_dir("heldout")), 40.0, 200)
 

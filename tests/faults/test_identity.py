@@ -4,10 +4,9 @@ Fault class "the gate has holes", second item (issue 15): the fp16 file in the i
 mobile file as `tinyio.onnx` passed, because precision, batch and graph form were taken from the manifest.
 """
 import pytest
+from _faults import copy_export, entry, put_file, verify_cli, write_manifest
 
 from tinyio_export.artifact_contents import read_contents
-
-from _faults import copy_export, entry, put_file, verify_cli, write_manifest
 
 
 def _failures(out: str) -> list[str]:

@@ -2,11 +2,10 @@
 import json
 
 import pytest
+from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 from tinyio_export.export.manifest import SCHEMA
 from tinyio_export.paths import bundled_checkpoint
-
-from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 
 def _manifest(folder, text):

@@ -7,10 +7,9 @@ import pickle
 
 import pytest
 import torch
+from _faults import one_line_error, run
 
 from tinyio_export.data.simulate import simulate_dataset
-
-from _faults import one_line_error, run
 
 QUICK = ["--epochs", "1", "--max-batches", "2", "--batch-size", "16", "--step", "50"]
 

@@ -10,12 +10,11 @@ import sys
 import time
 from pathlib import Path
 
-from tinyio_runtime.ronin import list_sequences, load_sequences
-
-from tinyio_export.data.simulate import simulate_dataset
-
 from _faults import one_line_error, run, small_export
 from test_writes import _hold_lock, _leftovers
+
+from tinyio_export.data.simulate import simulate_dataset
+from tinyio_runtime.ronin import list_sequences, load_sequences
 
 
 def test_a_killed_export_leaves_staging_that_the_next_export_removes(tmp_path, capsys):

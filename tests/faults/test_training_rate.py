@@ -1,10 +1,9 @@
 """Fault class: train, verify and export's calibration read the rate from the timestamps too (200 Hz windows)."""
 import numpy as np
 import pytest
+from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 from tinyio_export.data.simulate import simulate_dataset
-
-from fault_helpers import cli, one_line_error  # noqa: F401 (cli: a fixture)
 
 h5py = pytest.importorskip("h5py")
 
@@ -37,7 +36,7 @@ def test_train_leaves_out_imu_only_sequences(at_100hz, tmp_path, capsys):
 
 
 def test_verify_and_export_read_sequences_at_200hz(at_100hz):
-    from tinyio_export.export import _load_sequences as export_sequences
+    from tinyio_export.export.inputs import load_sequences_for as export_sequences
     from tinyio_export.verify import _load_sequences as verify_sequences
 
     for seqs in (verify_sequences(str(at_100hz))[0], export_sequences(at_100hz, "calibration")):

@@ -14,10 +14,9 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from _faults import copy_export, one_line_error, run, small_export
 
 from tinyio_export import writes
-
-from _faults import copy_export, one_line_error, run, small_export
 
 
 def _leftovers(parent: Path, name: str) -> list[str]:

@@ -6,18 +6,18 @@ When `import executorch` fails the format is skipped with `ToolMissing` (listed 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from ..checkpoint import atomic_write
+from ..util.errors import ToolMissing
+from ..util.files import atomic_write
+from .mobile import to_mobile
 
-
-class ToolMissing(RuntimeError):
-    """The tool a format needs is not installed."""
-
+if TYPE_CHECKING:
+    from .context import ExportContext, ExportOptions
 
 def executorch_version() -> str:
     """The installed executorch version; raises ToolMissing when it cannot be imported."""
@@ -34,7 +34,6 @@ def executorch_version() -> str:
     except Exception:  # pragma: no cover
         return getattr(executorch, "__version__", "unknown")
 
-
 def export_executorch(deploy: nn.Module, path: Path, probe: np.ndarray) -> dict[str, Any]:  # pragma: no cover - needs executorch
     """torch.export -> to_edge_transform_and_lower(XnnpackPartitioner) -> to_executorch, written atomically.
 
@@ -45,11 +44,17 @@ def export_executorch(deploy: nn.Module, path: Path, probe: np.ndarray) -> dict[
     from executorch.backends.xnnpack.partition.xnnpack_partitioner import XnnpackPartitioner
     from executorch.exir import to_edge_transform_and_lower
 
-    from .mobile import to_mobile
-
     example = (torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32)),)
     exported = torch.export.export(to_mobile(deploy).eval(), example)
     program = to_edge_transform_and_lower(exported, partitioner=[XnnpackPartitioner()]).to_executorch()
     atomic_write(path, lambda tmp: Path(tmp).write_bytes(program.buffer))
     return {"exporter": f"executorch {version}", "delegate": "XnnpackPartitioner", "batch": 1,
             "lowered_from": "Conv2d form (export.mobile.to_mobile)"}
+
+def write_executorch(ctx: ExportContext, opts: ExportOptions) -> dict:
+    """The `executorch` format: the XNNPACK-delegated program of the 2-D graph (skipped when not installed)."""
+    version = executorch_version()  # ToolMissing -> skipped
+    report = export_executorch(ctx.deploy, ctx.path("executorch"), ctx.ref_x)
+    check, tol = ctx.fixed_check("executorch")
+    return {"check": check, "tolerance": tol, "runtime_version": version, "executorch_export": report,
+            "_detail": f"max diff {check['max_abs_diff']:.2g}"}

@@ -10,9 +10,8 @@ The verify step codes against this schema (docs/export.md shows an example):
      "skipped": [{"name", "reason"}], "failed": [{"name", "error", "kind"}],
      "files": [{"path", "sha256", "size_bytes"}]}   # every other file written (reference inputs, ORT's op config)
 
-Also here: the artifact table (file suffix, format, runtime, precision, batch of each format) and the
-file names it gives each architecture (`artifact_path`: tinyio.* for TinyIO, rresnet.* for R-ResNet), the
-tolerances, and the seeded reference inputs every artifact is checked on.
+Also here: the seeded reference inputs every artifact is checked on. What each format's entry holds is
+`formats.FORMATS`'s row; its file name follows the architecture (`formats.artifact_path`).
 """
 from __future__ import annotations
 
@@ -20,72 +19,16 @@ import datetime as _dt
 import json
 import os
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
 from .._version import __version__
-from ..checkpoint import atomic_write, file_sha256
+from ..util.files import atomic_write, file_sha256
 
 SCHEMA = 1
 MANIFEST_NAME = "manifest.json"
 REFERENCE_NAME = "reference_inputs.npz"
-
-# name -> fixed fields of its manifest entry (format order = export order); the file is the architecture's
-# stem + `suffix` (artifact_path): tinyio.onnx for TinyIO, rresnet.onnx for R-ResNet
-ARTIFACTS: dict[str, dict[str, Any]] = {
-    "onnx": {"suffix": ".onnx", "format": "onnx", "runtime": "onnxruntime", "precision": "fp32", "batch": "dynamic"},
-    "ort": {"suffix": ".ort", "format": "ort", "runtime": "onnxruntime", "precision": "fp32", "batch": "dynamic"},
-    "torchscript": {"suffix": ".pt", "format": "torchscript", "runtime": "torch.jit", "precision": "fp32",
-                    "batch": "dynamic"},
-    "lite": {"suffix": ".ptl", "format": "ptl", "runtime": "torch.lite", "precision": "fp32", "batch": "dynamic"},
-    "mobile": {"suffix": ".mobile.onnx", "format": "onnx", "runtime": "onnxruntime", "precision": "fp32", "batch": 1},
-    "int8": {"suffix": ".int8.onnx", "format": "onnx", "runtime": "onnxruntime", "precision": "int8",
-             "batch": "dynamic"},
-    "fp16": {"suffix": ".fp16.onnx", "format": "onnx", "runtime": "onnxruntime", "precision": "fp16",
-             "batch": "dynamic"},
-    "executorch": {"suffix": ".pte", "format": "pte", "runtime": "executorch", "precision": "fp32", "batch": 1},
-}
-# architecture (ModelConfig.arch) -> the stem of every file exported from it
-STEMS: dict[str, str] = {"tinyio": "tinyio", "r-resnet": "rresnet"}
-OPERATOR_CONFIG_SUFFIX = ".required_operators.config"  # written beside the .ort (a reduced runtime's op list)
-
-
-def artifact_stem(arch: str) -> str:
-    """The file stem of `arch`'s artifacts ('tinyio', 'rresnet'); ValueError for an architecture without one."""
-    try:
-        return STEMS[arch]
-    except (KeyError, TypeError):
-        raise ValueError(f"no artifact names for architecture {arch!r}; expected one of {', '.join(STEMS)}") from None
-
-
-def artifact_path(name: str, arch: str) -> str:
-    """The file name of format `name` exported from an `arch` model, e.g. ('int8', 'r-resnet') -> rresnet.int8.onnx."""
-    return artifact_stem(arch) + ARTIFACTS[name]["suffix"]
-
-
-def operator_config_path(arch: str) -> str:
-    """The ORT operator config written beside `arch`'s .ort file, e.g. rresnet.required_operators.config."""
-    return artifact_stem(arch) + OPERATOR_CONFIG_SUFFIX
-
-
-def slot(name: str, arch: str) -> dict[str, Any]:
-    """The fixed fields of format `name`'s entry in an `arch` export: path, format, runtime, precision, batch."""
-    fields = {k: v for k, v in ARTIFACTS[name].items() if k != "suffix"}
-    return {"path": artifact_path(name, arch), **fields}
-
-
-def arch_named_by(path: str) -> str | None:
-    """The architecture whose stem names the file `path` (its first dotted part), or None."""
-    first = Path(path).name.split(".", 1)[0]
-    return next((arch for arch, stem in STEMS.items() if stem == first), None)
-
-
-FORMATS = tuple(ARTIFACTS)
-ONNX_FAMILY = ("onnx", "ort")  # formats that carry an opset and tinyio.* metadata_props
-TOLERANCE = {"fp32": {"max_abs": 1e-4}, "fp16": {"max_abs": 1e-2}}
-INT8_TOLERANCE_FACTOR = 1.5  # int8 tolerance = this x the max abs diff measured at export
-INT8_ATE_CHANGE_PCT = 5.0
 
 REFERENCE_SEED = 0
 REFERENCE_COUNT = 64
@@ -146,10 +89,11 @@ def max_diffs(got: np.ndarray, want: np.ndarray) -> dict[str, float]:
     return {"max_abs_diff": float(diff.max(initial=0.0)), "max_rel_diff": float(rel.max(initial=0.0))}
 
 
-def artifact_entry(name: str, directory: Path, *, arch: str, runtime_version: str, tolerance: Mapping[str, Any],
-                   check: Mapping[str, Any], opset: int | None = None, **extra: Any) -> dict[str, Any]:
-    """One `artifacts` entry of an `arch` export (size and sha256 read from the written file)."""
-    fixed = slot(name, arch)
+def artifact_entry(name: str, directory: Path, *, fixed: Mapping[str, Any], runtime_version: str,
+                   tolerance: Mapping[str, Any], check: Mapping[str, Any], opset: int | None = None,
+                   **extra: Any) -> dict[str, Any]:
+    """One `artifacts` entry: the format's `fixed` fields (`formats.slot`: path, format, runtime, precision, batch),
+    then the file's size and sha256 read from the written file, its tolerance, check and format-specific fields."""
     path = directory / fixed["path"]
     entry: dict[str, Any] = {"name": name, **fixed, "runtime_version": runtime_version}
     if opset is not None:
@@ -206,17 +150,3 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
-def parse_formats(values: Sequence[str] | str | None) -> list[str]:
-    """Format names from a list or comma-separated string ('all' = every format); in export order."""
-    if values is None:
-        return list(FORMATS)
-    items = [values] if isinstance(values, str) else list(values)
-    names = {v.strip().lower() for item in items for v in str(item).split(",") if v.strip()}
-    if "all" in names:
-        return list(FORMATS)
-    unknown = sorted(names - set(FORMATS))
-    if unknown:
-        raise ValueError(f"unknown format(s) {', '.join(unknown)}; choose from {', '.join(FORMATS)} or all")
-    return [f for f in FORMATS if f in names]

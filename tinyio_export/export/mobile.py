@@ -16,56 +16,19 @@ import io
 import logging
 import tempfile
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 
-from ..nets.blocks import DPAA, TemporalPool
-from .onnx import check_io_contract, finish_onnx, simplify, torch_to_onnx
+from ..nets.dpaa import DPAA, TemporalPool
+from ..nets.layers import conv2d_from_conv1d, maxpool2d_from_maxpool1d
+from ..onnx_file import check_io_contract, finish_onnx
+from .onnx import simplify, torch_to_onnx
 
-
-def conv2d_from_conv1d(conv: nn.Conv1d) -> nn.Conv2d:
-    if isinstance(conv.padding, str):
-        raise ValueError(f"Conv1d with padding={conv.padding!r} is not supported by the mobile rewrite")
-    new = nn.Conv2d(conv.in_channels, conv.out_channels, (1, conv.kernel_size[0]), (1, conv.stride[0]),
-                    (0, conv.padding[0]), (1, conv.dilation[0]), conv.groups, conv.bias is not None,
-                    padding_mode=conv.padding_mode)
-    with torch.no_grad():
-        new.weight.copy_(conv.weight.unsqueeze(2))
-        if conv.bias is not None:
-            new.bias.copy_(conv.bias)
-    return new.to(conv.weight.dtype)
-
-
-def maxpool2d_from_maxpool1d(pool: nn.MaxPool1d) -> nn.MaxPool2d:
-    k, s, p, d = (v[0] if isinstance(v, tuple) else v for v in (pool.kernel_size, pool.stride, pool.padding, pool.dilation))
-    return nn.MaxPool2d((1, k), (1, s), (0, p), (1, d), ceil_mode=pool.ceil_mode)
-
-
-class DPAA2d(nn.Module):
-    """DPAA on [B, C, 1, L] tensors with NNAPI/CoreML-friendly reductions (same numbers as DPAA)."""
-
-    def __init__(self, dpaa: DPAA) -> None:
-        super().__init__()
-        self.fc1 = conv2d_from_conv1d(dpaa.fc1)
-        self.fc2 = conv2d_from_conv1d(dpaa.fc2)
-        self.temporal = conv2d_from_conv1d(dpaa.temporal)
-        alpha_beta = torch.softmax(dpaa.fusion_logits.detach(), dim=0)
-        self.alpha, self.beta = float(alpha_beta[0]), float(alpha_beta[1])
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        channels, length = x.shape[1], x.shape[3]
-        avg_t = F.avg_pool2d(x, (1, length))  # AveragePool over (1, L): [B, C, 1, 1]
-        max_t = F.max_pool2d(x, (1, length))  # MaxPool over (1, L): [B, C, 1, 1]
-        w_c = torch.sigmoid(self.fc2(F.relu(self.fc1(avg_t))) + self.fc2(F.relu(self.fc1(max_t))))
-        xt = x.transpose(1, 2)  # [B, 1, C, L]: channels become the pooled axis
-        mean_c = F.avg_pool2d(xt, (channels, 1))  # [B, 1, 1, L]
-        max_c = F.max_pool2d(xt, (channels, 1))  # [B, 1, 1, L]
-        w_t = torch.sigmoid(self.temporal(torch.cat([mean_c, max_c], dim=1)))
-        return self.alpha * (x * w_c) + self.beta * (x * w_t)
+if TYPE_CHECKING:
+    from .context import ExportContext, ExportOptions
 
 
 _UNSUPPORTED_1D = (nn.BatchNorm1d, nn.AvgPool1d, nn.AdaptiveAvgPool1d, nn.AdaptiveMaxPool1d, nn.ConvTranspose1d, TemporalPool)
@@ -73,7 +36,7 @@ _UNSUPPORTED_1D = (nn.BatchNorm1d, nn.AvgPool1d, nn.AdaptiveAvgPool1d, nn.Adapti
 
 def _convert(module: nn.Module) -> nn.Module:
     if isinstance(module, DPAA):
-        return DPAA2d(module)
+        return module.form(planar=True, for_mobile=True)
     if isinstance(module, nn.Conv1d):
         return conv2d_from_conv1d(module)
     if isinstance(module, nn.MaxPool1d):
@@ -203,3 +166,13 @@ def export_mobile(deploy: nn.Module, path: Path, metadata: Mapping[str, str], pr
     ops = sorted({n.op_type for n in simplified.graph.node})
     return {**info, "rewrite_max_abs_diff": rewrite_diff, "simplify": simp, "warnings": warnings_out, "ops": ops,
             "mobile_usability": usability}
+
+
+def write_mobile(ctx: ExportContext, opts: ExportOptions) -> dict:
+    """The `mobile` format: the 2-D, batch-1 graph for the mobile EPs, with what their checker says."""
+    report = export_mobile(ctx.deploy, ctx.path("mobile"), ctx.meta["fp32"], ctx.ref_x[:8], ctx.work)
+    check, tol = ctx.fixed_check("mobile")
+    usability = report.pop("mobile_usability")
+    verdicts = {ep: usability[ep]["verdict"] for ep in ("nnapi", "coreml_mlprogram", "coreml_neuralnetwork")}
+    return {"check": check, "tolerance": tol, "opset": report.pop("opset"), "mobile_usability": usability,
+            "mobile_export": report, "_detail": ", ".join(f"{k} {v}" for k, v in verdicts.items())}

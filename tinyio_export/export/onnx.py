@@ -7,87 +7,33 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 import logging
 import warnings
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import TYPE_CHECKING, Any, Iterator, Mapping
 
 import numpy as np
 import torch
 from torch import nn
 
-from .._version import __version__
-from ..checkpoint import atomic_write
-from ..nets import config_to_dict
-
-# Opset 18: what torch's dynamo exporter emits natively (it silently keeps 18 when asked for 17 and its
-# down-conversion fails), and what ONNX Runtime 1.32, its ORT-format converter and the NNAPI / CoreML
-# EPs load. Checked after every export.
-OPSET = 18
-INPUT_NAME = "imu"
-OUTPUT_NAME = "velocity"
-BATCH_DIM = "batch"
-
-CHANNELS = "gyro_x,gyro_y,gyro_z,accel_x,accel_y,accel_z"
-FRAME = "gravity_aligned_game_rv"
-SAMPLE_RATE_HZ = 200
-STEP = 10
-UNITS = {
-    "gyro": "rad/s",
-    "accel": "m/s^2 (including gravity)",
-    "velocity": "m/s (horizontal x, y of the gravity-aligned frame)",
-}
-METADATA_KEYS = (
-    "tinyio.window", "tinyio.step", "tinyio.sample_rate_hz", "tinyio.channels", "tinyio.frame",
-    "tinyio.units", "tinyio.config", "tinyio.source_sha256", "tinyio.version", "tinyio.precision", "tinyio.arch",
+from ..forms import CPU, ONNX_FORMS, PLAIN, GraphForm
+from ..forms import graph_form as graph_form_of
+from ..onnx_file import (
+    BATCH_DIM,
+    CHANNEL_MEAN_PREFIX,
+    INPUT_NAME,
+    OPSET,
+    OUTPUT_NAME,
+    ExportError,
+    check_io_contract,
+    finish_onnx,
+    opset_of,
 )
+from ..util.runs import ort_session, run_onnx
+from .cpu_form import to_cpu_form
 
-
-class ExportError(RuntimeError):
-    """An export step produced something unusable (wrong opset, failed check, wrong I/O contract)."""
-
-
-def build_metadata(config: Any, source_sha256: str | None, precision: str = "fp32",
-                   extra: Mapping[str, str] | None = None) -> dict[str, str]:
-    """The ``tinyio.*`` metadata of an exported file (all values strings, as ONNX metadata_props are)."""
-    meta = {
-        "tinyio.window": str(int(config.window)),
-        "tinyio.step": str(STEP),
-        "tinyio.sample_rate_hz": str(SAMPLE_RATE_HZ),
-        "tinyio.channels": CHANNELS,
-        "tinyio.frame": FRAME,
-        "tinyio.units": json.dumps(UNITS, sort_keys=True),
-        "tinyio.config": json.dumps(config_to_dict(config), sort_keys=True),
-        "tinyio.source_sha256": source_sha256 or "",
-        "tinyio.version": __version__,
-        "tinyio.precision": precision,
-        "tinyio.arch": str(config.arch),
-    }
-    meta.update({k: str(v) for k, v in (extra or {}).items()})
-    return meta
-
-
-def set_metadata(model: Any, metadata: Mapping[str, str]) -> Any:
-    """Set (replace) the given keys in ``model.metadata_props``, keeping any other key; returns the model."""
-    keep = {p.key: p.value for p in model.metadata_props if p.key not in metadata}
-    del model.metadata_props[:]
-    for key, value in {**keep, **metadata}.items():
-        prop = model.metadata_props.add()
-        prop.key, prop.value = key, str(value)
-    return model
-
-
-def read_metadata(model: Any) -> dict[str, str]:
-    return {p.key: p.value for p in model.metadata_props}
-
-
-def opset_of(model: Any) -> int | None:
-    """The default-domain (ai.onnx) opset the model imports."""
-    for entry in model.opset_import:
-        if entry.domain in ("", "ai.onnx"):
-            return int(entry.version)
-    return None
+if TYPE_CHECKING:
+    from .context import ExportContext, ExportOptions
 
 
 @contextlib.contextmanager
@@ -149,41 +95,6 @@ def rename_batch_dim(proto: Any) -> None:
             dim.dim_param = BATCH_DIM
 
 
-def check_io_contract(proto: Any, window: int, batch: int | None, in_channels: int = 6, out_dim: int = 2) -> None:
-    """Raise ExportError unless the graph is imu float32 [batch|N, C, window] -> velocity float32 [batch|N, out_dim]."""
-    from onnx import TensorProto
-
-    def dims(value: Any) -> list[Any]:
-        return [d.dim_value if d.HasField("dim_value") else d.dim_param for d in value.type.tensor_type.shape.dim]
-
-    if len(proto.graph.input) != 1 or len(proto.graph.output) != 1:
-        raise ExportError(f"expected one input and one output, got {len(proto.graph.input)} and {len(proto.graph.output)}")
-    inp, out = proto.graph.input[0], proto.graph.output[0]
-    b = BATCH_DIM if batch is None else batch
-    want_in, want_out = [b, in_channels, window], [b, out_dim]
-    if inp.name != INPUT_NAME or dims(inp) != want_in or inp.type.tensor_type.elem_type != TensorProto.FLOAT:
-        raise ExportError(f"input is {inp.name} {dims(inp)}, expected {INPUT_NAME} float32 {want_in}")
-    if out.name != OUTPUT_NAME or dims(out) != want_out or out.type.tensor_type.elem_type != TensorProto.FLOAT:
-        raise ExportError(f"output is {out.name} {dims(out)}, expected {OUTPUT_NAME} float32 {want_out}")
-
-
-def ort_session(path_or_bytes: Any, threads: int = 1) -> Any:
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    so.log_severity_level = 3
-    source = str(path_or_bytes) if isinstance(path_or_bytes, Path) else path_or_bytes
-    return ort.InferenceSession(source, sess_options=so, providers=["CPUExecutionProvider"])
-
-
-def run_onnx(session: Any, x: np.ndarray) -> np.ndarray:
-    name = session.get_inputs()[0].name
-    return np.asarray(session.run(None, {name: np.ascontiguousarray(x, dtype=np.float32)})[0])
-
-
 def simplify(proto: Any, probe: np.ndarray, *, fixed_batch: int | None) -> tuple[Any, dict[str, Any]]:
     """onnxsim with its own numeric check, then ours (max abs diff on `probe`); returns (model, report).
 
@@ -222,45 +133,6 @@ def simplify(proto: Any, probe: np.ndarray, *, fixed_batch: int | None) -> tuple
         except Exception as exc:
             report["onnxslim"] = f"failed: {str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__}"
     return simplified, report
-
-
-def topological_sort(graph: Any) -> None:
-    """Reorder `graph.node` in place so every node follows the producers of its inputs (stable otherwise)."""
-    available = {i.name for i in graph.input} | {i.name for i in graph.initializer} | {""}
-    nodes, ordered = list(graph.node), []
-    pending = nodes
-    while pending:
-        rest = []
-        for node in pending:
-            if all(name in available for name in node.input):
-                ordered.append(node)
-                available.update(node.output)
-            else:
-                rest.append(node)
-        if len(rest) == len(pending):
-            raise ExportError(f"graph has a cycle or a dangling input (at node {rest[0].name or rest[0].op_type})")
-        pending = rest
-    del graph.node[:]
-    graph.node.extend(ordered)
-
-
-def finish_onnx(proto: Any, path: Path, metadata: Mapping[str, str], *, opset: int = OPSET) -> dict[str, Any]:
-    """Set metadata, run the full checker, check the opset again, and write `path` atomically."""
-    import onnx
-
-    set_metadata(proto, metadata)
-    proto.doc_string = (f"TinyIO velocity regressor: {INPUT_NAME} float32 [batch, 6, window] "
-                        f"({CHANNELS}; {FRAME}) -> {OUTPUT_NAME} float32 [batch, 2] m/s. See tinyio.* metadata.")
-    proto.producer_name = "tinyio-export"
-    proto.producer_version = metadata.get("tinyio.version", __version__)
-    onnx.checker.check_model(proto, full_check=True)
-    if opset_of(proto) != opset:
-        raise ExportError(f"the model imports opset {opset_of(proto)}, not the pinned opset {opset}")
-    atomic_write(path, lambda tmp: onnx.save(proto, str(tmp)))
-    return {"opset": opset, "nodes": len(proto.graph.node)}
-
-
-CHANNEL_MEAN_PREFIX = "channel_mean"
 
 
 def channel_means_as_matmul(proto: Any) -> int:
@@ -316,28 +188,17 @@ def channel_means_as_matmul(proto: Any) -> int:
     return count
 
 
-GRAPH_FORMS = ("cpu", "cpu-int8", "cpu-conv1d", "plain")
-
-
 def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
-                workdir: Path, *, graph_form: str = "cpu") -> dict[str, Any]:
-    """The fp32 ONNX file of the deploy model with a dynamic batch; returns a report for the manifest.
-
-    ``graph_form="cpu"`` (default) writes the CPU graph form of `export.cpu_form` (conv blocks as 2-D
-    convs, DPAA in fewer ops: same numbers, faster in ONNX Runtime); ``"cpu-int8"`` the same with DPAA
-    in 2-D too and a per-sensor stem conv (the int8 file's source); ``"cpu-conv1d"`` the same with the
-    1-D convs kept (the fp16 file's source); ``"plain"`` the model as torch traces it.
-    """
-    from .cpu_form import to_cpu_form
-
-    if graph_form not in GRAPH_FORMS:
-        raise ValueError(f"graph_form must be one of {GRAPH_FORMS}, not {graph_form!r}")
+                workdir: Path, *, graph_form: GraphForm | str = CPU) -> dict[str, Any]:
+    """The fp32 ONNX file of the deploy model in `graph_form` (`forms.ONNX_FORMS`, default `forms.CPU`) with a
+    dynamic batch; returns a report for the manifest. Every form computes the deploy model's numbers (checked)."""
+    form = graph_form_of(graph_form)
+    if form not in ONNX_FORMS:
+        raise ValueError(f"graph_form must be one of {', '.join(f.name for f in ONNX_FORMS)}, not {form.name!r}")
     config = deploy.config
     warnings_out: list[str] = []
     example = torch.from_numpy(np.ascontiguousarray(probe[:2], dtype=np.float32))
-    graph_model = deploy if graph_form == "plain" else to_cpu_form(
-        deploy, planar_convs=graph_form in ("cpu", "cpu-int8"), planar_attention=graph_form == "cpu-int8",
-        per_sensor_stem=graph_form == "cpu-int8")
+    graph_model = deploy if form == PLAIN else to_cpu_form(deploy, form)
     rewrite_diff = 0.0
     if graph_model is not deploy:  # the rewrite must not change the numbers
         with torch.no_grad():
@@ -354,5 +215,15 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     check_io_contract(simplified, config.window, None, config.in_channels, config.out_dim)
     info = finish_onnx(simplified, path, metadata)
     return {**info, "exporter": f"torch.onnx.export(dynamo=True) torch {torch.__version__}",
-            "graph_form": graph_form, "graph_form_max_abs_diff": rewrite_diff,
+            "graph_form": form.name, "graph_form_max_abs_diff": rewrite_diff,
             "simplify": simp, "channel_means_as_matmul": rewritten, "warnings": warnings_out}
+
+
+def write_onnx(ctx: ExportContext, opts: ExportOptions) -> dict:
+    """The `onnx` format: the fp32 file in its CPU graph form, checked on the reference inputs."""
+    report = export_onnx(ctx.deploy, ctx.path("onnx"), ctx.meta["fp32"], ctx.ref_x[:8], ctx.work,
+                         graph_form=ctx.source("onnx"))
+    check, tol = ctx.fixed_check("onnx")
+    opset = report.pop("opset")
+    return {"check": check, "tolerance": tol, "opset": opset, "onnx_export": report,
+            "_detail": f"opset {opset}, {report['nodes']} nodes, max diff {check['max_abs_diff']:.2g}"}

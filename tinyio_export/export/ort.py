@@ -15,9 +15,15 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import onnxruntime
+
+from ..onnx_file import OPSET
+
+if TYPE_CHECKING:
+    from .context import ExportContext, ExportOptions
+
 
 
 def export_ort(onnx_path: Path, ort_path: Path, config_path: Path, *, target_platform: str = "arm") -> dict[str, Any]:
@@ -55,3 +61,13 @@ def export_ort(onnx_path: Path, ort_path: Path, config_path: Path, *, target_pla
         "optimization_style": "Fixed", "target_platform": target_platform,
         "required_operators_config": config_path.name, "required_operators": operators,
     }
+
+
+def write_ort(ctx: ExportContext, opts: ExportOptions) -> dict:
+    """The `ort` format, converted from the onnx file, with its operator config beside it."""
+    src = ctx.built("onnx")
+    config = ctx.operator_config_path()
+    report = export_ort(src, ctx.path("ort"), config)
+    check, tol = ctx.fixed_check("ort")
+    return {"check": check, "tolerance": tol, "opset": OPSET, "required_operators_config": config.name,
+            "ort_conversion": report, "_detail": f"max diff {check['max_abs_diff']:.2g}"}

@@ -10,13 +10,16 @@ from __future__ import annotations
 import json
 import warnings
 from pathlib import Path
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 import torch
 from torch import nn
 
-from ..checkpoint import atomic_write
+from ..util.files import atomic_write
+
+if TYPE_CHECKING:
+    from .context import ExportContext, ExportOptions
 
 EXTRA_FILE = "tinyio.json"  # the metadata, stored inside the archive (torch.jit.load(..., _extra_files=...))
 
@@ -69,3 +72,22 @@ def read_extra_metadata(path: Path) -> dict[str, str]:
 
 def example_input(probe: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(probe[:2], dtype=np.float32))
+
+
+def write_torchscript(ctx: ExportContext, opts: ExportOptions) -> dict:
+    """The `torchscript` format: the traced deploy model, saved with its metadata."""
+    traced, trace_warnings = ctx.traced()
+    report = save_torchscript(traced, ctx.path("torchscript"), ctx.meta["fp32"])
+    report["warnings"] = trace_warnings + report["warnings"]
+    check, tol = ctx.fixed_check("torchscript")
+    return {"check": check, "tolerance": tol, "deprecated": "torch.jit (TorchScript) is deprecated upstream",
+            "torchscript_export": report, "_detail": f"max diff {check['max_abs_diff']:.2g}"}
+
+
+def write_lite(ctx: ExportContext, opts: ExportOptions) -> dict:
+    """The `lite` format: the same trace for the lite interpreter."""
+    report = export_lite(ctx.traced()[0], ctx.path("lite"), ctx.meta["fp32"])
+    check, tol = ctx.fixed_check("lite")
+    return {"check": check, "tolerance": tol,
+            "deprecated": "the lite interpreter is deprecated upstream (ExecuTorch replaces it)",
+            "lite_export": report, "_detail": f"max diff {check['max_abs_diff']:.2g}"}

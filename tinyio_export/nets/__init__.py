@@ -1,13 +1,17 @@
-"""Network definitions: TinyIO (training and deploy form), R-ResNet, and the shared RoNIN head."""
+"""Network definitions: TinyIO (training and deploy form), R-ResNet, and the shared RoNIN head.
+
+Each block owns its whole story in its file: the module, its `reparameterize()` (when it has a deploy form), its
+export forms and its checkpoint key names (`repblock`, `dpaa`; plain layers' other forms in `layers`)."""
 from __future__ import annotations
 
 from torch import nn
 
-from .blocks import DPAA, LIOB, RepBlock
 from .config import ARCHS, ModelConfig, RResNetConfig, TinyIOConfig, config_from_dict, config_to_dict
+from .dpaa import DPAA
 from .head import FCOutputModule
+from .repblock import RepBlock
 from .rresnet import RResNet
-from .tinyio import TinyIO
+from .tinyio import LIOB, TinyIO
 
 
 def build_model(config: ModelConfig, *, deploy: bool = False) -> nn.Module:

@@ -1,6 +1,9 @@
 """R-ResNet: RoNIN's ResNet1D-18, with RoNIN's module names so its published state_dicts load as they are."""
 from __future__ import annotations
 
+import re
+from typing import Any, Callable, Iterable
+
 import torch
 from torch import nn
 
@@ -16,6 +19,7 @@ class BasicBlock1D(nn.Module):
     """RoNIN's BasicBlock1D; in deploy form each BN is folded into the conv before it."""
 
     expansion = 1
+    PLANAR = True  # rank-agnostic forward: its 2-D twin computes the same on [B, C, 1, L] (export.cpu_form)
 
     def __init__(self, c_in: int, c_out: int, stride: int, kernel_size: int, deploy: bool = False) -> None:
         super().__init__()
@@ -61,3 +65,26 @@ class RResNet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.output_block(self.residual_groups(self.input_block(x)))
+
+
+def rresnet_layout(keys: Iterable[str], shape_of: Callable[[str, int], tuple]) -> tuple[dict[str, Any], str, int]:
+    """RResNetConfig fields (all but the window), the form and the head's input length of a state_dict with RoNIN's
+    module names (`shape_of(key, ndim)` gives a tensor's shape, raising if it is missing or of another rank)."""
+    keys = list(keys)
+    form = "deploy" if "input_block.0.bias" in keys else "train"
+    groups: dict[int, set[int]] = {}
+    for key in keys:
+        if m := re.match(r"residual_groups\.(\d+)\.(\d+)\.", key):
+            groups.setdefault(int(m[1]), set()).add(int(m[2]))
+    if not groups:
+        raise KeyError("missing tensors residual_groups.*")
+    base = shape_of("input_block.0.weight", 3)
+    conv1 = shape_of("residual_groups.0.0.conv1.weight", 3)
+    trans = shape_of("output_block.transition.0.weight", 3)
+    fc0 = shape_of("output_block.fc.0.weight", 2)
+    fields = dict(
+        in_channels=base[1], base_width=base[0], kernel_size=conv1[2],
+        group_sizes=tuple(len(groups[g]) for g in sorted(groups)), head_transition=trans[0],
+        head_fc=fc0[0], out_dim=shape_of("output_block.fc.6.weight", 2)[0],
+    )
+    return fields, form, fc0[1] // trans[0]

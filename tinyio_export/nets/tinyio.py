@@ -1,12 +1,28 @@
 """The TinyIO network (training or deploy form) built from a TinyIOConfig."""
 from __future__ import annotations
 
+import re
+from typing import Any, Callable, Iterable
+
 import torch
 from torch import nn
 
-from .blocks import DPAA, LIOB, RepBlock
 from .config import TinyIOConfig
+from .dpaa import DPAA
 from .head import head_for
+from .repblock import RepBlock
+
+
+class LIOB(nn.Module):
+    """Lightweight Inertial Odometry Block: RepBlock, then DPAA (or nothing when DPAA is ablated)."""
+
+    def __init__(self, rep: RepBlock, attn: nn.Module) -> None:
+        super().__init__()
+        self.rep = rep
+        self.attn = attn
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.attn(self.rep(x))
 
 
 class TinyIO(nn.Module):
@@ -40,3 +56,40 @@ class TinyIO(nn.Module):
         x = self.pool(self.stem(x))
         x = self.end(self.stages(x))
         return self.head(x)
+
+
+ShapeOf = Callable[[str, int], tuple]  # (state_dict key, ndim) -> the tensor's shape; raises if missing or wrong
+
+
+def tinyio_layout(keys: Iterable[str], shape_of: ShapeOf) -> tuple[dict[str, Any], str, int]:
+    """TinyIOConfig fields (all but the window), the form ('train' or 'deploy') and the head's input length of a
+    TinyIO state_dict, from its key names and tensor shapes. Strides are not visible in shapes: the paper's (the
+    first block of each stage strides by 2) are assumed."""
+    keys = list(keys)
+    form = "deploy" if f"stem.{RepBlock.kernel_key('deploy')}" in keys else "train"
+    kernel = RepBlock.kernel_key(form)
+    blocks: dict[int, set[int]] = {}
+    for key in keys:
+        if m := re.match(r"stages\.(\d+)\.(\d+)\.", key):
+            blocks.setdefault(int(m[1]), set()).add(int(m[2]))
+    stages = sorted(blocks)
+    if not stages:
+        raise KeyError("missing tensors stages.*")
+    widths = tuple(shape_of(f"stages.{s}.0.rep.{kernel}", 3)[0] for s in stages)
+    stem = shape_of(f"stem.{kernel}", 3)
+    first_attention = "stages.0.0.attn."
+    use_dpaa = f"{first_attention}fc1.weight" in keys
+    fields: dict[str, Any] = dict(
+        in_channels=stem[1], stem_width=stem[0], stage_widths=widths,
+        stage_depths=tuple(len(blocks[s]) for s in stages), stage_strides=(2,) * len(stages),
+        end_width=shape_of(f"end.{kernel}", 3)[0], use_dpaa=use_dpaa,
+        identity_bn=any(k.endswith(RepBlock.IDENTITY_BN_KEY) for k in keys),
+        head_transition=shape_of("head.transition.0.weight", 3)[0], head_fc=shape_of("head.fc.0.weight", 2)[0],
+        out_dim=shape_of("head.fc.6.weight", 2)[0],
+    )
+    if use_dpaa:
+        settings = DPAA.settings_from_state_dict(shape_of, first_attention, widths[0])
+        if "reduction" in settings:
+            fields["dpaa_reduction"] = settings["reduction"]
+        fields["dpaa_kernel"] = settings["kernel_size"]
+    return fields, form, shape_of("head.fc.0.weight", 2)[1] // fields["head_transition"]

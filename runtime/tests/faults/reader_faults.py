@@ -9,6 +9,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the runtime tests' onnx_models helper
 
 from onnx_models import conv_model  # noqa: E402
+
 from tinyio_runtime import frames  # noqa: E402
 
 META = {"tinyio.window": "200", "tinyio.step": "10", "tinyio.sample_rate_hz": "200",
@@ -38,8 +39,9 @@ def walk(seconds=20.0, rate=200.0, jitter=0.0, seed=0, t0=50.0):
 
 def write_walk(folder, seconds=20.0, rate=200.0, jitter=0.0, time_scale=1.0, pose=True, info=None):
     """A RoNIN-layout sequence folder of :func:`walk`; ``pose=False`` writes RoNIN's IMU-only layout."""
-    import h5py
     import json
+
+    import h5py
 
     t, g, a, q, ori, pos = walk(seconds, rate, jitter)
     folder = Path(folder)

@@ -1,14 +1,13 @@
 """Fault class: the CSV reader knows its input (encoding, line ends, time unit) and streams it in blocks."""
-from pathlib import Path
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+from reader_faults import walk
 
 from tinyio_runtime import io as rio
 from tinyio_runtime.io import RecordingError, read_csv_recording, write_recording_csv
-
-from reader_faults import walk
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "benchmarks"))
 

@@ -4,13 +4,12 @@ import resource
 import numpy as np
 import pytest
 from onnx import TensorProto, helper
+from reader_faults import META, model, walk  # noqa: F401 (model: a fixture)
 
 from tinyio_runtime.cli import main
 from tinyio_runtime.io import write_recording_csv
 from tinyio_runtime.model import MAX_WINDOW, ModelMetadataError
 from tinyio_runtime.reckoner import DeadReckoner, reckon_offline
-
-from reader_faults import META, model, walk  # noqa: F401 (model: a fixture)
 
 
 def dynamic_window_model(path, metadata):

@@ -3,12 +3,11 @@ import json
 
 import numpy as np
 import pytest
+from reader_faults import model, walk, write_walk  # noqa: F401 (model: a fixture)
 
 from tinyio_runtime import ronin
 from tinyio_runtime.cli import main
 from tinyio_runtime.io import read_recording, write_recording_csv
-
-from reader_faults import model, walk, write_walk  # noqa: F401 (model: a fixture)
 
 h5py = pytest.importorskip("h5py")
 

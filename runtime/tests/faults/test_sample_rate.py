@@ -4,12 +4,11 @@ import json
 
 import numpy as np
 import pytest
+from reader_faults import REAL_DATA, model, walk, write_walk  # noqa: F401 (model: a fixture)
 
 from tinyio_runtime import ronin, timebase
 from tinyio_runtime.cli import main
 from tinyio_runtime.io import RecordingError, read_recording, write_recording_csv
-
-from reader_faults import REAL_DATA, model, walk, write_walk  # noqa: F401 (model: a fixture)
 
 pytest.importorskip("h5py")
 

@@ -1,4 +1,4 @@
-"""The `tinyio-export export` subcommand (registered into the CLI by `register`). Imports nothing heavy."""
+"""`tinyio-export export`: every phone format of a checkpoint, checked, with manifest.json."""
 from __future__ import annotations
 
 import argparse
@@ -6,10 +6,16 @@ import json
 import sys
 from typing import Any
 
-from .manifest import FORMATS
+from ..checkpoint import load_checkpoint
+from ..console import table
+from ..export import ExportInputError, exit_code, export_artifacts
+from ..export.formats import FORMATS
+from ..util.errors import EXIT_UNUSABLE
+from .args import add_window_argument, int_at_least
 
 
 def register(subparsers: Any) -> None:
+    """Add `export` to the `tinyio-export` parser."""
     p = subparsers.add_parser(
         "export", help="export a checkpoint to ONNX, ORT, TorchScript, lite, mobile-EP, int8, fp16, ExecuTorch",
         description="Export the deploy (fused, BatchNorm-free) form of a checkpoint to every phone format into "
@@ -25,21 +31,16 @@ def register(subparsers: Any) -> None:
                                                    "(default: the bundled synthetic calibration split)")
     p.add_argument("--heldout", metavar="DATA", help="RoNIN-layout sequences for int8's ATE criterion "
                                                      "(default: the bundled synthetic held-out split)")
-    from ..cli import int_at_least  # the CLI is loaded by the time it registers us
-    from ..limits import MAX_WINDOW
-
     p.add_argument("--latency-runs", type=int_at_least(1), default=300,
                    help="runs per model when timing int8 (default 300)")
     p.add_argument("--force", action="store_true", help="replace a non-empty --out (swapped in at the end)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--json", action="store_true", help="print the manifest as JSON")
-    p.add_argument("--window", type=int_at_least(2, MAX_WINDOW), metavar="N",
-                   help="window length of a checkpoint without our config (default: RoNIN's config.json)")
-    p.set_defaults(func=_cmd_export)
+    add_window_argument(p)
+    p.set_defaults(func=run)
 
-
-def _summary(manifest: dict) -> str:
-    from ..console import table
+def summary(manifest: dict) -> str:
+    """The export as a table, then its failures, skips and the mobile / int8 verdicts."""
 
     rows = []
     for a in manifest["artifacts"]:
@@ -69,10 +70,7 @@ def _summary(manifest: dict) -> str:
                      f"ATE {q['ate_change_pct']:+.2f} % ({len(q['excluded_nodes'])} node(s) in float); latency {lat}")
     return "\n".join(lines)
 
-
-def _cmd_export(args: argparse.Namespace) -> int:
-    from ..checkpoint import load_checkpoint
-    from . import ExportInputError, exit_code, export_artifacts
+def run(args: argparse.Namespace) -> int:
 
     checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
@@ -82,11 +80,11 @@ def _cmd_export(args: argparse.Namespace) -> int:
         )
     except ExportInputError as exc:
         print(f"tinyio-export: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_UNUSABLE
     # OutputError (a busy, full, read-only, symlinked or mounted --out) reaches cli.main: one line, exit 2
     if args.json:
         print(json.dumps(manifest, indent=2, default=str))
     else:
         print(f"wrote {args.out} ({len(manifest['artifacts'])} artifact(s), manifest.json)\n")
-        print(_summary(manifest))
+        print(summary(manifest))
     return exit_code(manifest)

@@ -13,6 +13,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from .runs import ort_session
+
 Runner = Callable[[np.ndarray], np.ndarray]
 DYNAMIC_CHUNK = 256  # windows per call for dynamic-batch files (bounded memory)
 
@@ -46,8 +48,6 @@ def _chunked(call: Callable[[np.ndarray], np.ndarray], batch: int | None) -> Run
 
 
 def onnxruntime_runner(path: Path, threads: int = 1) -> Runner:
-    from .onnx import ort_session
-
     session = ort_session(Path(path), threads)
     inp = session.get_inputs()[0]
     batch = inp.shape[0] if isinstance(inp.shape[0], int) and inp.shape[0] > 0 else None

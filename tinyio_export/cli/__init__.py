@@ -1,0 +1,79 @@
+"""`tinyio-export`: one module per command, each registered the same way (`register(subparsers)` adds its
+parser, `run(args)` does the work and returns the exit code); no argparse anywhere else in the package.
+
+Exit codes: 0 success, 1 a check failed (budget, parity), 2 unusable input (missing or unreadable files).
+The commands import their heavy libraries (torch) inside `run`, so `--help` and argument errors stay fast.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from .._version import __version__
+from ..budget import BudgetError
+from ..checkpoint import CheckpointError
+from ..export import ExportInputError
+from ..util.errors import EXIT_UNUSABLE, UsageError
+from ..verify import VerifyInputError
+from ..writes import OutputError, describe_write_error, is_write_error
+from . import calibrate_speed, deploy, evaluate, export, fuse, profile, simulate, train, verify
+from .args import OneLineParser
+
+# In help order.
+COMMANDS: tuple[Any, ...] = (profile, fuse, calibrate_speed, simulate, train, evaluate, deploy, export, verify)
+
+# Errors that mean "this input cannot be used": one line, exit 2, never a traceback. OSError covers an
+# unwritable or read-only --out, a directory given for a file (--junit DIR, --out DIR), a full disk.
+_UNUSABLE: tuple[type[BaseException], ...] = (
+    CheckpointError, BudgetError, ExportInputError, VerifyInputError, UsageError, OutputError, FileNotFoundError,
+    FileExistsError, OSError)
+
+
+
+def build_parser() -> OneLineParser:
+    """The `tinyio-export` parser with every command of COMMANDS."""
+    parser = OneLineParser(
+        prog="tinyio-export",
+        description="Export a trained TinyIO inertial-odometry network to phones, verify it, profile it.",
+        epilog="Exit codes: 0 ok, 1 a check failed, 2 unusable input.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for command in COMMANDS:
+        command.register(sub)
+    return parser
+
+
+def _one_line(exc: BaseException) -> str:
+    """An error as one line: an OSError as `strerror: filename`, anything else its first line."""
+    if isinstance(exc, OSError) and exc.filename:
+        return f"{exc.strerror or exc}: {exc.filename}"
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run `tinyio-export` with `argv` (default: the process arguments); returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except _UNUSABLE as exc:
+        print(f"tinyio-export: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_UNUSABLE
+    except RecursionError:  # a JSON file (manifest, config) nested thousands deep: Python's parser gives up
+        print("tinyio-export: error: an input file is nested too deeply to read (RecursionError)", file=sys.stderr)
+        return EXIT_UNUSABLE
+    except OSError as exc:  # a disk that refused a write outside the guarded outputs: still one line
+        if not is_write_error(exc):
+            raise
+        print(f"tinyio-export: error: {describe_write_error(exc, Path(exc.filename or '.'))}", file=sys.stderr)
+        return EXIT_UNUSABLE
+    except KeyboardInterrupt:
+        print("tinyio-export: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

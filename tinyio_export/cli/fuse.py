@@ -1,0 +1,53 @@
+"""`tinyio-export fuse`: the deploy (fused, BatchNorm-free) checkpoint."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from ..checkpoint import load_checkpoint, save_checkpoint
+from ..profile import count_params
+from ..reparam import reparameterize
+from ..util.errors import EXIT_OK, UsageError
+from ..writes import guarded_output
+from .args import add_window_argument, dump_json, output_file
+
+
+def register(subparsers: Any) -> None:
+    """Add `fuse` to the `tinyio-export` parser."""
+    p = subparsers.add_parser(
+        "fuse",
+        help="write the deploy (fused, BatchNorm-free) checkpoint",
+        description="Fuse every RepBlock and fold every BatchNorm; write a deploy checkpoint.",
+    )
+    p.add_argument("checkpoint", nargs="?", help="checkpoint; default: the bundled demo checkpoint")
+    p.add_argument("--out", required=True, help="output checkpoint path (e.g. deploy.pt)")
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    p.add_argument("--json", action="store_true")
+    add_window_argument(p)
+    p.set_defaults(func=run)
+
+def run(args: argparse.Namespace) -> int:
+
+    out = output_file(args.out, "--out", parent_made=True)
+    ckpt = load_checkpoint(args.checkpoint, window=args.window)
+    if out.exists() and not args.force:
+        raise UsageError(f"{out} exists; pass --force to overwrite it")
+
+    deploy = ckpt.model if ckpt.form == "deploy" else reparameterize(ckpt.model)
+    with guarded_output(out, directory=False, needed_bytes=8 * count_params(deploy) + 2**20):
+        save_checkpoint(
+            out, deploy, provenance={"source": str(ckpt.path), "source_sha256": ckpt.sha256, "made_by": "fuse"}
+        )
+    result = {
+        "source": str(ckpt.path),
+        "out": str(out),
+        "form": "deploy",
+        "params_train": count_params(ckpt.model),
+        "params_deploy": count_params(deploy),
+    }
+    if args.json:
+        dump_json(result)
+    else:
+        print(f"wrote {out}: deploy form, {result['params_deploy']:,} params (from {result['params_train']:,})")
+    return EXIT_OK

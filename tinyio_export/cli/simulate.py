@@ -1,0 +1,54 @@
+"""`tinyio-export simulate`: synthetic phone IMU sequences in RoNIN's layout."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from ..console import Progress
+from ..data.simulate import check_simulation_size, simulate_dataset
+from ..util.errors import EXIT_OK, UsageError
+from .args import dump_json, finite_float, int_at_least, output_folder
+
+
+def register(subparsers: Any) -> None:
+    """Add `simulate` to the `tinyio-export` parser."""
+    p = subparsers.add_parser(
+        "simulate",
+        help="write synthetic phone IMU sequences in RoNIN's layout",
+        description="Simulate pedestrians carrying a phone (hand, pocket, bag) and write "
+        "RoNIN-layout sequence folders (data.hdf5 + info.json).",
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--sequences", type=int_at_least(1), default=10, help="number of sequences (default 10)")
+    p.add_argument(
+        "--minutes",
+        type=finite_float(0.0),
+        default=5.0,
+        help="minutes per sequence, at most 60 (each is simulated in memory, ~15 MB a minute)",
+    )
+    p.add_argument("--seed", type=int_at_least(0), default=0, help="non-negative seed (default 0)")
+    p.add_argument("--force", action="store_true", help="write into a non-empty --out")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+def run(args: argparse.Namespace) -> int:
+
+    try:
+        check_simulation_size(args.minutes, args.sequences)
+    except ValueError as exc:
+        raise UsageError(f"--{str(exc)}") from None
+    out = output_folder(args.out, "--out")
+    if out.exists() and any(out.iterdir()) and not args.force:
+        raise UsageError(f"{out} is not empty; pass --force to add to or replace its sequences")
+    bar = Progress(args.sequences, "simulating")
+    paths = simulate_dataset(
+        out, sequences=args.sequences, minutes=args.minutes, seed=args.seed, progress=lambda i, n: bar.update(1)
+    )
+    bar.close()
+    hours = args.sequences * args.minutes / 60
+    if args.json:
+        dump_json({"out": str(out), "sequences": [str(p) for p in paths], "hours": hours, "seed": args.seed})
+    else:
+        print(f"wrote {len(paths)} sequences ({hours:.2f} h at 200 Hz, seed {args.seed}) to {out}")
+    return EXIT_OK
