@@ -126,7 +126,10 @@ def main() -> int:
     directory = Path(args.artifacts)
     manifest_path = directory / "manifest.json"
     if not manifest_path.is_file():
-        print(f"bench_latency: {manifest_path} not found; run `tinyio-export deploy --out {directory}` first", file=sys.stderr)
+        print(
+            f"bench_latency: {manifest_path} not found; run `tinyio-export deploy --out {directory}` first",
+            file=sys.stderr,
+        )
         return 2
     manifest = json.loads(manifest_path.read_text())
     cpu = cpu_description()
@@ -154,7 +157,7 @@ def main() -> int:
                 for _ in range(args.rounds):
                     for n, (run, *_rest) in eligible.items():
                         samples[n].append(median_ms(run, x, max(1, runs // args.rounds), warmup=2))
-                for n, (run, batch, runtime, path) in eligible.items():
+                for n, (_run, _batch, runtime, path) in eligible.items():
                     ms = float(np.median(samples[n]))
                     rows.append({"artifact": n, "runtime": runtime, "threads": threads, "batch": b, "ms": ms,
                                  "rounds_ms": samples[n], "size_mb": path.stat().st_size / 2**20})
@@ -162,7 +165,10 @@ def main() -> int:
     base = {(r["threads"], r["batch"]): r["ms"] for r in rows if r["artifact"].startswith("r-resnet")}
     fp32 = {(r["threads"], r["batch"]): r["ms"] for r in rows if r["artifact"] == "onnx"}
     print("\nlatency (ms, median) and ratio to R-ResNet at the same threads and batch")
-    print(f"{'artifact':30s} {'size MB':>8s} {'1t b1':>9s} {'1t b64':>9s} {'2t b1':>9s} {'2t b64':>9s} {'ratio 1t b1':>12s}")
+    print(
+        f"{'artifact':30s} {'size MB':>8s} {'1t b1':>9s} {'1t b64':>9s} {'2t b1':>9s} {'2t b64':>9s} "
+        f"{'ratio 1t b1':>12s}"
+    )
     for name in dict.fromkeys(r["artifact"] for r in rows):
         mine = {(r["threads"], r["batch"]): r for r in rows if r["artifact"] == name}
         cells = [f"{mine[k]['ms']:9.3f}" if k in mine else f"{'-':>9s}" for k in ((1, 1), (1, 64), (2, 1), (2, 64))]
@@ -194,7 +200,9 @@ def main() -> int:
     from tinyio_export.profile import profile_model
 
     macs = profile_model(reparameterize(TinyIO().eval())).macs
-    nominal = cpu["cores"] * (cpu["mhz"] or 0) * 1e6 * (32 if cpu["avx512"] else 16) / 1e9  # 2 FMA units x 16 (or 8) fp32 lanes
+    nominal = (
+        cpu["cores"] * (cpu["mhz"] or 0) * 1e6 * (32 if cpu["avx512"] else 16) / 1e9
+    )  # 2 FMA units x 16 (or 8) fp32 lanes
     print(f"\nMAC rate of the deploy model ({macs:,} MACs per window), fp32 ONNX Runtime:")
     for threads in (1, 2):
         gemm = sgemm_gmacs(threads)
@@ -203,9 +211,12 @@ def main() -> int:
                 continue
             rate = macs * b / (fp32[(threads, b)] / 1e3) / 1e9
             peak = nominal * threads / cpu["cores"]
-            print(f"  threads {threads} batch {b:3d}: {rate:6.2f} GMAC/s = {100 * rate / peak:5.1f} % of nominal peak "
-                  f"({peak:.0f} GMAC/s: {threads} core(s) x {cpu['mhz']:.0f} MHz x {32 if cpu['avx512'] else 16} MAC/cycle), "
-                  f"{100 * rate / gemm:5.1f} % of a measured 2048^3 SGEMM ({gemm:.0f} GMAC/s)")
+            print(
+                f"  threads {threads} batch {b:3d}: {rate:6.2f} GMAC/s = {100 * rate / peak:5.1f} % of nominal peak "
+                f"({peak:.0f} GMAC/s: {threads} core(s) x {cpu['mhz']:.0f} MHz x "
+                f"{32 if cpu['avx512'] else 16} MAC/cycle), "
+                f"{100 * rate / gemm:5.1f} % of a measured 2048^3 SGEMM ({gemm:.0f} GMAC/s)"
+            )
     if args.json:
         print(json.dumps({"machine": cpu, "rows": rows}))
     return 0

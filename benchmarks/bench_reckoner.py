@@ -241,9 +241,11 @@ def main(argv=None) -> int:
             print(f"  reckoner overhead: {res['overhead_s']:.2f} s = {res['overhead_pct_of_inference']:.0f}% of "
                   f"inference time ({res['overhead_us_per_sample']:.2f} us/sample); "
                   f"{res['overhead_pct_vs_plain_latency']:.0f}% vs plain latency x windows")
-            print(f"  RSS before {r['before']:.1f} MB; after minute 1 {r['start']:.1f} MB, middle {r['middle']:.1f} MB, "
-                  f"end {r['end']:.1f} MB (max - start {r['max_minus_start']:+.2f} MB, "
-                  f"2nd half {r['second_half_growth']:+.2f} MB)")
+            print(
+                f"  RSS before {r['before']:.1f} MB; after minute 1 {r['start']:.1f} MB, middle {r['middle']:.1f} MB, "
+                f"end {r['end']:.1f} MB (max - start {r['max_minus_start']:+.2f} MB, "
+                f"2nd half {r['second_half_growth']:+.2f} MB)"
+            )
     if args.json:
         print(json.dumps(report, indent=2))
     return 0

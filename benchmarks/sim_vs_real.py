@@ -372,7 +372,7 @@ def plot(sides: Dict[str, Side], path: Path, title: str) -> None:
                    for lo, hi in zip(SPEED_BINS[:-1], SPEED_BINS[1:])]
             mids = 0.5 * (np.array(SPEED_BINS[:-1]) + np.array(SPEED_BINS[1:]))
             ax[k].plot(mids, med, "-o", color=c, label=name)
-        for k, key, lab in ((4, "acc_v", "vertical accel"), (5, "acc_h", "horizontal accel"), (6, "gyro", "gyro")):
+        for k, key in ((4, "acc_v"), (5, "acc_h"), (6, "gyro")):
             p = side.mean_psd(key)
             if p is not None:
                 ax[k].semilogy(freqs, p, color=c, label=name)

@@ -42,7 +42,9 @@ def test_round_trip_of_our_format(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))  # atomic: nothing left behind
 
 
-@pytest.mark.parametrize("wrap", ["bare", "model_state_dict", "state_dict", "model", "net", "module_prefix", "compiled"])
+@pytest.mark.parametrize(
+    "wrap", ["bare", "model_state_dict", "state_dict", "model", "net", "module_prefix", "compiled"]
+)
 def test_foreign_wrappers_and_prefixes_with_inferred_config(tmp_path, wrap):
     model = randomize_batchnorm(TinyIO(SMALL)).eval()
     sd = model.state_dict()

@@ -94,7 +94,9 @@ def test_every_format_is_written_and_listed(exported):
     assert manifest["failed"] == [] and exit_code(manifest) == 0
     assert read_manifest(out) == json.loads(json.dumps(manifest))
     assert manifest["schema"] == 1 and manifest["source_checkpoint"]["sha256"] == load_checkpoint(ckpt).sha256
-    assert manifest["source_checkpoint"]["form"] == "train" and manifest["source_checkpoint"]["config"] == config_to_dict(SMALL)
+    assert manifest["source_checkpoint"]["form"] == "train" and manifest["source_checkpoint"][
+        "config"
+    ] == config_to_dict(SMALL)
     assert manifest["reference_inputs"]["count"] == 64 and manifest["reference_inputs"]["data_windows"] == 32
     from tinyio_export.util.files import file_sha256
 
@@ -143,9 +145,11 @@ def test_an_rresnet_export_writes_rresnet_files_only():
         assert {k: a[k] for k in ("path", "format", "runtime", "precision", "batch")} == slot(a["name"], "r-resnet")
     written = sorted(p.name for p in out.iterdir())
     assert not [n for n in written if n.startswith("tinyio")], written
-    models = {n for n in written if n not in ("manifest.json", "reference_inputs.npz")}
+    models = {n for n in written if n not in ("manifest.json", "reference_inputs.npz", "conformance")}
     assert models == {a["path"] for a in manifest["artifacts"]} | {"rresnet.required_operators.config"}
-    assert {f["path"] for f in manifest["files"]} == {"reference_inputs.npz", "rresnet.required_operators.config"}
+    kit = set(manifest["conformance"]["files"])  # the conformance kit, run from rresnet.onnx and its kin
+    assert {f["path"] for f in manifest["files"]} == {"reference_inputs.npz", "rresnet.required_operators.config"} | kit
+    assert manifest["conformance"]["precisions"] == ["fp32", "fp16", "int8"]
     assert _entry(manifest, "ort")["required_operators_config"] == "rresnet.required_operators.config"
     assert "# - rresnet.ort" in (out / "rresnet.required_operators.config").read_text()
 
@@ -181,7 +185,9 @@ def test_onnx_contract_and_metadata(exported):
         assert [(o.domain, o.version) for o in model.opset_import if o.domain in ("", "ai.onnx")] == [("", 18)]
         inp, outp = model.graph.input[0], model.graph.output[0]
         dims = [d.dim_value or d.dim_param for d in inp.type.tensor_type.shape.dim]
-        assert inp.name == "imu" and outp.name == "velocity" and inp.type.tensor_type.elem_type == onnx.TensorProto.FLOAT
+        assert (
+            inp.name == "imu" and outp.name == "velocity" and inp.type.tensor_type.elem_type == onnx.TensorProto.FLOAT
+        )
         assert dims == ([1, 6, 200] if name == "mobile" else ["batch", 6, 200])
         meta = {p.key: p.value for p in model.metadata_props}
         assert set(METADATA_KEYS) <= set(meta), name
@@ -306,7 +312,9 @@ def test_bad_inputs(exported, tmp_path):
 
 def test_cli(exported, tmp_path, capsys):
     ckpt = exported[1]
-    assert main(["export", str(ckpt), "--out", str(tmp_path / "o"), "--formats", "torchscript", "--quiet", "--json"]) == 0
+    assert (
+        main(["export", str(ckpt), "--out", str(tmp_path / "o"), "--formats", "torchscript", "--quiet", "--json"]) == 0
+    )
     printed = json.loads(capsys.readouterr().out)
     assert printed["artifacts"][0]["name"] == "torchscript"
     assert main(["export", str(ckpt), "--out", str(tmp_path / "o"), "--formats", "torchscript", "--quiet"]) == 2

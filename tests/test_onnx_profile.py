@@ -60,7 +60,9 @@ def test_ort_without_a_sibling_and_unreadable_files(tmp_path):
     lone = tmp_path / "lone.ort"
     shutil.copyfile(out / "tinyio.ort", lone)
     got = profile_file(lone)
-    assert got["params"] is None and "no sibling .onnx" in got["counted_from"] and got["outputs"][0]["name"] == "velocity"
+    assert (
+        got["params"] is None and "no sibling .onnx" in got["counted_from"] and got["outputs"][0]["name"] == "velocity"
+    )
     (tmp_path / "junk.onnx").write_bytes(b"\x00garbage")
     with pytest.raises(OnnxProfileError):
         profile_file(tmp_path / "junk.onnx")

@@ -50,7 +50,9 @@ def test_exact_figures_of_the_paper_layouts():
     assert (train.params, deploy.params) == (3_569_451, 2_974_411)
     assert deploy.macs == 26_086_228
     assert deploy.flops == 26_175_988  # paper: 26.194 M
-    assert profile_model(reparameterize(TinyIO(TinyIOConfig(use_dpaa=False)).eval())).flops == 26_018_560  # paper 26.019 M
+    assert (
+        profile_model(reparameterize(TinyIO(TinyIOConfig(use_dpaa=False)).eval())).flops == 26_018_560
+    )  # paper 26.019 M
     rresnet = profile_model(RResNet().eval())
     assert rresnet.flops == 38_252_032  # thop's figure for RoNIN's ResNet1D-18, as in the paper
     assert rresnet.params == 4_634_882

@@ -31,8 +31,14 @@ def setup(tmp_path_factory):
     root, ckpt, data, out, manifest = small_export()
     seqs = load_sequences(data)
     windows = calibration_windows(seqs, 200, 10, max_windows=64)
-    return {"onnx": out / "tinyio.onnx", "out": out, "seqs": seqs, "windows": windows,
-            "work": tmp_path_factory.mktemp("q"), "meta": build_metadata(SMALL, manifest["source_checkpoint"]["sha256"], "int8")}
+    return {
+        "onnx": out / "tinyio.onnx",
+        "out": out,
+        "seqs": seqs,
+        "windows": windows,
+        "work": tmp_path_factory.mktemp("q"),
+        "meta": build_metadata(SMALL, manifest["source_checkpoint"]["sha256"], "int8"),
+    }
 
 
 def _quantized_convs(path) -> int:
@@ -61,16 +67,30 @@ def test_greedy_exclusion_meets_the_criterion(setup):
         calls.append(Path(path).name)
         return 1.0 + 0.01 * _quantized_convs(path)
 
-    start = _quantized_convs(quantize_qdq(pre_process(setup["onnx"], setup["work"] / "pre0.onnx"), setup["work"] / "plain.onnx",
-                                          setup["windows"], activation_type="QUInt8", method="MinMax"))
+    start = _quantized_convs(
+        quantize_qdq(
+            pre_process(setup["onnx"], setup["work"] / "pre0.onnx"),
+            setup["work"] / "plain.onnx",
+            setup["windows"],
+            activation_type="QUInt8",
+            method="MinMax",
+        )
+    )
     assert start > 5
     out = setup["work"] / "int8.onnx"
     report = quantize_int8(setup["onnx"], out, setup["windows"], ate_fn=ate_fn, workdir=setup["work"] / "a",
                            metadata=setup["meta"], latency_runs=15, max_excluded=None)
-    assert report["criterion"] == {"ate_change_pct_max": 5.0, "two_sided": True, "tensor_ceiling_fraction": 0.8, "met": True}
+    assert report["criterion"] == {
+        "ate_change_pct_max": 5.0,
+        "two_sided": True,
+        "tensor_ceiling_fraction": 0.8,
+        "met": True,
+    }
     assert report["int8_ate"] <= 1.05 and _quantized_convs(out) <= 5
     assert report["excluded_nodes"] and report["exclusion_steps"][-1]["excluded"] == len(report["excluded_nodes"])
-    assert [s["excluded"] for s in report["exclusion_steps"]] == sorted(s["excluded"] for s in report["exclusion_steps"])
+    assert [s["excluded"] for s in report["exclusion_steps"]] == sorted(
+        s["excluded"] for s in report["exclusion_steps"]
+    )
     pre_nodes = {n.name for n in onnx.load(str(setup["work"] / "a" / "pre.onnx")).graph.node}
     assert set(report["excluded_nodes"]) <= pre_nodes
     assert report["excluded_nodes"] == [r["node"] for r in report["per_layer_errors"]][:len(report["excluded_nodes"])] \
@@ -86,9 +106,18 @@ def test_greedy_exclusion_meets_the_criterion(setup):
 
 def test_unreachable_criterion_writes_nothing(setup):
     out = setup["work"] / "never.onnx"
-    report = quantize_int8(setup["onnx"], out, setup["windows"], ate_fn=lambda p: 1.0 if Path(p) == setup["onnx"] else 2.0,
-                           workdir=setup["work"] / "b", metadata=setup["meta"], latency_runs=6, max_excluded=3,
-                           activation_types=("QUInt8",), methods=("MinMax",))
+    report = quantize_int8(
+        setup["onnx"],
+        out,
+        setup["windows"],
+        ate_fn=lambda p: 1.0 if Path(p) == setup["onnx"] else 2.0,
+        workdir=setup["work"] / "b",
+        metadata=setup["meta"],
+        latency_runs=6,
+        max_excluded=3,
+        activation_types=("QUInt8",),
+        methods=("MinMax",),
+    )
     assert report["criterion"]["met"] is False and not out.exists()
     assert [s["excluded"] for s in report["exclusion_steps"]] == [1, 2, 3]
     assert report["ate_change_pct"] == pytest.approx(100.0)
@@ -98,7 +127,9 @@ def test_per_layer_errors(setup):
     pre = pre_process(setup["onnx"], setup["work"] / "pre1.onnx")
     qdq = quantize_qdq(pre, setup["work"] / "q1.onnx", setup["windows"], activation_type="QUInt8", method="MinMax")
     rows = per_layer_errors(pre, qdq, setup["windows"][:8])
-    assert rows and {"node", "op", "score_db", "activation_sqnr_db", "weight_sqnr_db", "output_xmodel_sqnr_db"} <= set(rows[0])
+    assert rows and {"node", "op", "score_db", "activation_sqnr_db", "weight_sqnr_db", "output_xmodel_sqnr_db"} <= set(
+        rows[0]
+    )
     assert any(r["op"] == "Conv" and r["weight_sqnr_db"] for r in rows)
     assert all(r["score_db"] == min([*r["activation_sqnr_db"].values(), *r["weight_sqnr_db"].values()]) for r in rows)
     assert not any(r["node"].startswith("channel_mean_matmul") for r in rows)  # deliberately float
@@ -152,10 +183,15 @@ def test_per_layer_errors_match_an_independent_computation(setup):
     # activation: the float tensor through ORT's own Q/DQ with the int8 model's scale and zero point
     q = quant_of[act]
     qdq_graph = helper.make_graph(
-        [helper.make_node("QuantizeLinear", ["x", "s", "z"], ["q"]), helper.make_node("DequantizeLinear", ["q", "s", "z"], ["y"])],
-        "qdq", [helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, None)],
+        [
+            helper.make_node("QuantizeLinear", ["x", "s", "z"], ["q"]),
+            helper.make_node("DequantizeLinear", ["q", "s", "z"], ["y"]),
+        ],
+        "qdq",
+        [helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, None)],
         [helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, None)],
-        [numpy_helper.from_array(qinit[q.input[1]], "s"), numpy_helper.from_array(qinit[q.input[2]], "z")])
+        [numpy_helper.from_array(qinit[q.input[1]], "s"), numpy_helper.from_array(qinit[q.input[2]], "z")],
+    )
     qdq_model = helper.make_model(qdq_graph, opset_imports=[helper.make_opsetid("", 18)])
     a = _run_with_outputs(pre, [act], x)[act]
     assert a.min() >= 0 and np.abs(a).max() > 0
@@ -232,8 +268,16 @@ def test_fp16_search_keeps_leading_layers_in_float_until_the_bound_is_met(setup)
     convert_fp16(setup["onnx"], plain, meta)
     plain_error = np.abs(onnxruntime_runner(plain)(x) - y).max()
     out = setup["work"] / "fp16_search.onnx"
-    easy = search_fp16(setup["onnx"], out, meta, windows=x, reference=y, edge_windows=edge, edge_reference=edge[:, :2, 0],
-                       tolerance=1e-2)
+    easy = search_fp16(
+        setup["onnx"],
+        out,
+        meta,
+        windows=x,
+        reference=y,
+        edge_windows=edge,
+        edge_reference=edge[:, :2, 0],
+        tolerance=1e-2,
+    )
     assert easy["met"] and easy["float32_layers"] == [] and _float32_convs(out) == 0
     # a bound the all-fp16 file misses: the search keeps layers in float32, the first one first
     tight = float(plain_error) * 0.5

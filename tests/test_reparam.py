@@ -52,7 +52,12 @@ def test_parity_on_random_configs(rng, trial):
 
 
 def test_parity_of_the_default_layouts():
-    for model in (TinyIO(), TinyIO(TinyIOConfig(identity_bn=True)), RResNet(), RResNet(RResNetConfig(group_sizes=(1, 1)))):
+    for model in (
+        TinyIO(),
+        TinyIO(TinyIOConfig(identity_bn=True)),
+        RResNet(),
+        RResNet(RResNetConfig(group_sizes=(1, 1))),
+    ):
         model = randomize_batchnorm(model)
         diff, ymax = _parity(model, torch.float64, 0)
         assert diff <= 1e-10 * (1 + ymax)

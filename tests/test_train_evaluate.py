@@ -13,8 +13,17 @@ from tinyio_export.evaluate import evaluate_sequences, zero_velocity
 from tinyio_export.train import TrainSettings, train
 from tinyio_runtime.ronin import load_sequences
 
-SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(1, 1), stage_strides=(2, 2), end_width=16, head_transition=8,
-                     head_fc=32, dpaa_reduction=4, head_dropout=0.0)
+SMALL = TinyIOConfig(
+    stem_width=8,
+    stage_widths=(8, 16),
+    stage_depths=(1, 1),
+    stage_strides=(2, 2),
+    end_width=16,
+    head_transition=8,
+    head_fc=32,
+    dpaa_reduction=4,
+    head_dropout=0.0,
+)
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,8 @@ from tinyio_export.data.check_windows import (
 )
 from tinyio_export.testing import assert_parity
 from tinyio_export.util.files import file_sha256
-from tinyio_export.verify import Check, _trajectory_check
+from tinyio_export.verify import Check
+from tinyio_export.verify.checks import trajectory_check
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)
@@ -141,13 +142,17 @@ def test_cli_outputs_table_json_junit_markdown(exported, tmp_path, capsys):
     code, text, _ = _run(capsys, ckpt, out, *CLI_FAST, "--junit", junit, "--report", md)
     assert code == 0, text
     for a in manifest["artifacts"]:
-        assert any(line.startswith(a["name"] + " ") and line.rstrip().endswith("pass") for line in text.splitlines()), text
+        assert any(line.startswith(a["name"] + " ") and line.rstrip().endswith("pass") for line in text.splitlines()), (
+            text
+        )
     assert "ΔATE" in text and "budget of the deploy model" in text and "PASSED" in text
     suite = ET.parse(junit).getroot().find("testsuite")
     cases = suite.findall("testcase")
     assert int(suite.get("failures")) == 0 and int(suite.get("tests")) == len(cases)
     assert len(cases) >= 3 * len(manifest["artifacts"]) + 1 + 3
-    assert {c.get("classname") for c in cases} >= {f"verify.{a['name']}" for a in manifest["artifacts"]} | {"verify.budget"}
+    assert {c.get("classname") for c in cases} >= {f"verify.{a['name']}" for a in manifest["artifacts"]} | {
+        "verify.budget"
+    }
     assert "| artifact |" in md.read_text() and "passed" in md.read_text()
     code, text, _ = _run(capsys, ckpt, out, *CLI_FAST, "--json")
     data = json.loads(text)
@@ -174,7 +179,9 @@ def test_changed_weight_with_fixed_hash_is_caught_by_the_tensor_check(exported, 
     path = art / _entry(manifest, "onnx")["path"]
     _change_one_onnx_weight(path)
     # a manifest cannot loosen the fp32 tolerance: verify holds fp32 to 1e-4 whatever it says
-    _entry(manifest, "onnx").update(sha256=file_sha256(path), size_bytes=path.stat().st_size, tolerance={"max_abs": 10.0})
+    _entry(manifest, "onnx").update(
+        sha256=file_sha256(path), size_bytes=path.stat().st_size, tolerance={"max_abs": 10.0}
+    )
     _write_manifest(art, manifest)
     junit = tmp_path / "v.xml"
     code, text, _ = _run(capsys, ckpt, art, *CLI_FAST, "--junit", junit)
@@ -304,7 +311,9 @@ def test_int8_ate_bound_and_failed_exports_are_enforced(exported, tmp_path, held
     checks = {a.name: a for a in report.artifacts}
     traj = checks["int8"].check("trajectories")
     assert traj.status == "failed" and "beyond ±0 %" in traj.message
-    assert checks["fp16"].check("export").status == "failed" and "export failed" in checks["fp16"].check("export").message
+    assert (
+        checks["fp16"].check("export").status == "failed" and "export failed" in checks["fp16"].check("export").message
+    )
 
 
 def test_trajectory_check_catches_a_velocity_scale(heldout):
@@ -319,8 +328,8 @@ def test_trajectory_check_catches_a_velocity_scale(heldout):
     ref = evaluate_sequences(ref_model, seqs)
     ref["velocities"] = np.zeros((0, 2))
     entry = {"precision": "fp32"}
-    assert _trajectory_check(entry, ref_model, seqs, ref, 200).status == "passed"
-    bad = _trajectory_check(entry, lambda x: ref_model(x) * 1.01, seqs, ref, 200)
+    assert trajectory_check(entry, ref_model, seqs, ref, 200).status == "passed"
+    bad = trajectory_check(entry, lambda x: ref_model(x) * 1.01, seqs, ref, 200)
     assert bad.status == "failed" and "beyond ±0.1 %" in bad.message
 
 
@@ -390,7 +399,9 @@ def test_real_windows_are_seeded_and_hold_each_channels_extremes(heldout):
     from tinyio_runtime.ronin import make_windows
 
     pool = np.concatenate([make_windows(s, 200, 50)[0] for s in heldout])
-    assert np.allclose(a.max(axis=(0, 2)), pool.max(axis=(0, 2))) and np.allclose(a.min(axis=(0, 2)), pool.min(axis=(0, 2)))
+    assert np.allclose(a.max(axis=(0, 2)), pool.max(axis=(0, 2))) and np.allclose(
+        a.min(axis=(0, 2)), pool.min(axis=(0, 2))
+    )
     assert "min/max" in info["description"]
     seqs = crop_sequences(heldout, 120.0, 200)
     assert 100 <= sum(s.duration for s in seqs) <= 125 and len(seqs) == 2

@@ -25,7 +25,7 @@ from .nets import ModelConfig, RResNetConfig, TinyIOConfig, build_model, config_
 from .nets.rresnet import rresnet_layout
 from .nets.tinyio import tinyio_layout
 from .paths import bundled_checkpoint
-from .reparam import is_deploy_form
+from .reparam import is_deploy_form, reparameterize
 from .util.errors import first_line
 from .util.files import atomic_write, file_sha256
 
@@ -49,6 +49,14 @@ class Checkpoint:
     path: Path | None
     sha256: str | None
     provenance: dict[str, Any] = field(default_factory=dict)
+    _deploy: nn.Module | None = field(default=None, init=False, repr=False, compare=False)
+
+    def deploy_model(self) -> nn.Module:
+        """The deploy form (RepBlocks fused, BatchNorm folded), made once and shared by everything that needs it
+        (export, verify's budget, the deploy report): one loaded checkpoint flows down a job."""
+        if self._deploy is None:
+            self._deploy = self.model if self.form == "deploy" else reparameterize(self.model.eval())
+        return self._deploy
 
 
 _ZIP_MAGIC = b"PK\x03\x04"  # torch.save's archive format (torch >= 1.6)
@@ -77,7 +85,9 @@ def _read(path: Path) -> Any:
             ) from None
         raise CheckpointError(f"{path}: not a checkpoint torch can read weights-only ({_reason(text)})") from None
     except Exception as exc:  # torch.load raises many types on garbage (RuntimeError, EOFError, KeyError, …)
-        raise CheckpointError(f"{path}: not a readable checkpoint, truncated or corrupt ({first_line(exc, with_type=False, limit=200)})") from None
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint, truncated or corrupt ({first_line(exc, with_type=False, limit=200)})"
+        ) from None
 
 
 def _reason(text: str) -> str:
@@ -218,8 +228,12 @@ def infer_config(state_dict: Mapping[str, torch.Tensor], *, window: int | None =
         if any(k.startswith("stem.") for k in sd):
             return _infer_tinyio(sd, window, window_source)
     except ValueError as exc:  # a config the shapes imply but the bounds refuse
-        raise CheckpointError(f"the tensors describe an unusable layout ({first_line(exc, with_type=False, limit=200)})") from None
-    raise CheckpointError("cannot tell the architecture from the keys (neither TinyIO's `stem.*` nor RoNIN's `input_block.*`)")
+        raise CheckpointError(
+            f"the tensors describe an unusable layout ({first_line(exc, with_type=False, limit=200)})"
+        ) from None
+    raise CheckpointError(
+        "cannot tell the architecture from the keys (neither TinyIO's `stem.*` nor RoNIN's `input_block.*`)"
+    )
 
 
 def _infer_rresnet(sd: Mapping[str, torch.Tensor], window: int | None, source: str) -> tuple[ModelConfig, str]:
@@ -256,7 +270,9 @@ def ronin_run_config(path: Path) -> tuple[dict[str, Any], Path] | None:
             try:
                 data = json.loads(candidate.read_text(encoding="utf-8-sig"))
             except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
-                raise CheckpointError(f"{candidate}: cannot read the run's config ({first_line(exc, with_type=False, limit=200)})") from None
+                raise CheckpointError(
+                    f"{candidate}: cannot read the run's config ({first_line(exc, with_type=False, limit=200)})"
+                ) from None
             if not isinstance(data, dict):
                 raise CheckpointError(f"{candidate}: expected a JSON object, got {type(data).__name__}")
             return data, candidate

@@ -13,6 +13,7 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[object]], *, align: st
     cells = [[str(h) for h in headers]] + [["" if c is None else str(c) for c in row] for row in rows]
     widths = [max(len(row[i]) for row in cells) for i in range(len(headers))]
     align = align or "l" + "r" * (len(headers) - 1)
+
     def fmt(row: list[str]) -> str:
         return "  ".join(c.ljust(w) if a == "l" else c.rjust(w) for c, w, a in zip(row, widths, align)).rstrip()
     lines = [fmt(cells[0]), "  ".join("-" * w for w in widths)] + [fmt(r) for r in cells[1:]]
@@ -60,7 +61,8 @@ class Progress:
             return
         frac = min(1.0, self.done / self.total)
         bar = "#" * int(frac * 30)
-        line = f"\r{self.label} [{bar:<30}] {self.done}/{self.total} {time.perf_counter() - self.start:5.1f}s {self.suffix}"
+        elapsed = time.perf_counter() - self.start
+        line = f"\r{self.label} [{bar:<30}] {self.done}/{self.total} {elapsed:5.1f}s {self.suffix}"
         if line != self._last:
             sys.stderr.write(line)
             sys.stderr.flush()

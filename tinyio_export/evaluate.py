@@ -17,26 +17,24 @@ from tinyio_runtime.ronin import RoninSequence, make_windows
 from tinyio_runtime.timebase import DEFAULT_RATE_HZ
 
 from .checkpoint import load_checkpoint
+from .util.runs import run_torch
 
 Predictor = Callable[[np.ndarray], np.ndarray]  # (M, 6, window) float32 -> (M, 2) velocities
+
 
 class EvaluateInputError(Exception):
     """A model or data folder evaluate cannot use; the message is one line."""
 
-def torch_predictor(model: Any, batch_size: int = 512) -> Predictor:
-    """Run a torch model (eval mode, no grad) in batches."""
-    import torch
 
+def torch_predictor(model: Any, batch_size: int = 512) -> Predictor:
+    """Run a torch model (eval mode, no grad) in batches (`util.runs.run_torch`)."""
     model.eval()
 
     def predict(x: np.ndarray) -> np.ndarray:
-        out = []
-        with torch.no_grad():
-            for start in range(0, len(x), batch_size):
-                out.append(model(torch.from_numpy(np.ascontiguousarray(x[start:start + batch_size]))).numpy())
-        return np.concatenate(out) if out else np.zeros((0, 2), np.float32)
+        return run_torch(model, x, batch=batch_size)
 
     return predict
+
 
 def onnx_predictor(path: str | os.PathLike, threads: int = 1, step: int = 10) -> tuple[Predictor, int, float]:
     """Run an exported .onnx/.ort file on ONNX Runtime (fixed-batch files are chunked).
@@ -65,15 +63,18 @@ def onnx_predictor(path: str | os.PathLike, threads: int = 1, step: int = 10) ->
 
     return predict, info.window, info.sample_rate_hz
 
+
 def zero_velocity(x: np.ndarray) -> np.ndarray:
     """The zero-velocity baseline: the walker never moves."""
     return np.zeros((len(x), 2))
+
 
 def predict_trajectory(predict: Predictor, seq: RoninSequence, window: int = 200, step: int = 10) -> np.ndarray:
     """(N, 2) positions at every frame of `seq`, RoNIN's reconstruction from the predicted velocities."""
     x, _, starts = make_windows(seq, window, step)
     velocities = np.asarray(predict(x), dtype=np.float64)
     return ronin_trajectory(seq.ts, starts, velocities, seq.gt_pos[0, :2])
+
 
 def evaluate_sequences(
     predict: Predictor, sequences: Sequence[RoninSequence], window: int = 200, step: int = 10,
@@ -97,6 +98,7 @@ def evaluate_sequences(
         rows.append(row)
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("ate", "rte", "pde")} if rows else {}
     return {"sequences": rows, "mean": mean, "trajectory_convention": "ronin", "frames_per_minute": frames_per_minute}
+
 
 def load_evaluation_sequences(root: str | os.PathLike, window: int, step: int,
                               rate_hz: float = DEFAULT_RATE_HZ) -> tuple[list[RoninSequence], list[dict[str, str]]]:
@@ -142,6 +144,7 @@ def load_evaluation_sequences(root: str | os.PathLike, window: int, step: int,
             continue
         sequences.append(seq)
     return sequences, skipped
+
 
 def predictor_for(path: str | os.PathLike | None, threads: int = 1, *, step: int = 10,
                   window: int | None = None) -> tuple[Predictor, str, int, float]:

@@ -29,6 +29,7 @@ WAYPOINT_KEYS = ("path_length_ratio", "path_length_ratio_full", "waypoint_error"
                  "error_ratio")
 DENSE_KEYS = ("ate", "rte", "pde")
 
+
 def evaluate_recording(predict: Predictor, rec, window: int, step: int, rate_hz: float) -> dict[str, Any]:
     """One walk: ``{"walk", "path", "seconds", "gt_kind", "estimates", "metrics" (or None), "note"}``."""
     row: dict[str, Any] = {"walk": rec.name, "path": str(rec.path), "seconds": round(rec.duration, 3),
@@ -59,12 +60,14 @@ def evaluate_recording(predict: Predictor, rec, window: int, step: int, rate_hz:
             row["note"] = "ground truth does not overlap the estimate"
     return row
 
+
 def _medians(rows: Sequence[dict], keys: Iterable[str]) -> dict[str, float]:
     out = {}
     for k in keys:
         vals = [r["metrics"][k] for r in rows if np.isfinite(r["metrics"].get(k, np.nan))]
         out[k] = float(np.median(vals)) if vals else float("nan")
     return out
+
 
 def evaluate_recordings(predict: Predictor, paths: Sequence[Path], window: int, step: int, rate_hz: float, *,
                         progress: Callable[[str], None] | None = None) -> dict[str, Any]:
@@ -96,6 +99,7 @@ def evaluate_recordings(predict: Predictor, paths: Sequence[Path], window: int, 
         result["dense_median"] = _medians(dense, DENSE_KEYS)
         result["dense_mean"] = {k: float(np.mean([r["metrics"][k] for r in dense])) for k in DENSE_KEYS}
     return result
+
 
 def format_recordings_report(result: dict[str, Any]) -> str:
     """The per-walk tables (waypoints, dense) with their medians, then skipped and unscored walks."""

@@ -91,7 +91,9 @@ def check_io_contract(proto: Any, window: int, batch: int | None, in_channels: i
         return [d.dim_value if d.HasField("dim_value") else d.dim_param for d in value.type.tensor_type.shape.dim]
 
     if len(proto.graph.input) != 1 or len(proto.graph.output) != 1:
-        raise ExportError(f"expected one input and one output, got {len(proto.graph.input)} and {len(proto.graph.output)}")
+        raise ExportError(
+            f"expected one input and one output, got {len(proto.graph.input)} and {len(proto.graph.output)}"
+        )
     inp, out = proto.graph.input[0], proto.graph.output[0]
     b = BATCH_DIM if batch is None else batch
     want_in, want_out = [b, in_channels, window], [b, out_dim]

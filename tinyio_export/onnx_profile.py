@@ -8,8 +8,8 @@ Counted on the ONNX graph with shapes inferred at batch 1 (the torch profile's i
   BatchNormalization 4 per output element + the temporal pools: a ReduceMean/ReduceMax over the last
   axis (time) of a [B, C, L] (or planar [B, C, 1, L]) tensor, or a pool whose window spans the whole
   last axis and nothing else (the mobile graph's Average/MaxPool over (1, L)), counts (L + 1) per
-  output element, as thop counts the adaptive pools the paper uses. Everything else (ReLU, MaxPool, Sigmoid, Add/Mul, the channel
-  mean/max, Reshape, Q/DQ, Cast) is 0.
+  output element, as thop counts the adaptive pools the paper uses. Everything else (ReLU, MaxPool, Sigmoid,
+  Add/Mul, the channel mean/max, Reshape, Q/DQ, Cast) is 0.
 * Params: elements of the initializers that are the weight or bias of a Conv, ConvTranspose, Gemm,
   MatMul or BatchNormalization (scale and bias; running mean/var are buffers, as in torch), each
   initializer once (a weight shared by two nodes, like DPAA's fc1/fc2, is one parameter tensor),
@@ -42,17 +42,26 @@ import numpy as np
 from .budget import check_budget, load_budget, within_budget
 from .console import table
 from .onnx_file import CHANNEL_MEAN_PREFIX, opset_of
+from .util.errors import first_line
 from .util.runs import ort_session
 
 MB = float(2**20)
 _VIEWS = {"Reshape", "Flatten", "Squeeze", "Unsqueeze", "Identity"}
 _PASS_THROUGH = {"DequantizeLinear", "Cast", "Identity"}
-_WEIGHT_INPUTS = {"Conv": (1, 2), "ConvTranspose": (1, 2), "Gemm": (1, 2), "BatchNormalization": (1, 2), "MatMul": (0, 1)}
+_WEIGHT_INPUTS = {
+    "Conv": (1, 2),
+    "ConvTranspose": (1, 2),
+    "Gemm": (1, 2),
+    "BatchNormalization": (1, 2),
+    "MatMul": (0, 1),
+}
 _POOLS = {"AveragePool", "MaxPool", "GlobalAveragePool", "GlobalMaxPool"}
 _ELEM_BYTES = {1: 4, 2: 1, 3: 1, 4: 2, 5: 2, 6: 4, 7: 8, 9: 1, 10: 2, 11: 8, 12: 4, 13: 8, 16: 2}
 
+
 class OnnxProfileError(ValueError):
     """A file that cannot be profiled (not ONNX, unreadable)."""
+
 
 def _load(path: Path) -> Any:
     import onnx
@@ -60,7 +69,10 @@ def _load(path: Path) -> Any:
     try:
         return onnx.load(str(path))
     except Exception as exc:
-        raise OnnxProfileError(f"{path}: not a readable ONNX model ({str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__})") from None
+        raise OnnxProfileError(
+            f"{path}: not a readable ONNX model ({str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__})"
+        ) from None
+
 
 def _at_batch(model: Any, batch: int = 1) -> Any:
     """A copy with every symbolic input dimension set to `batch`, shapes inferred (with data propagation)."""
@@ -80,6 +92,7 @@ def _at_batch(model: Any, batch: int = 1) -> Any:
     del copy.graph.value_info[:]
     return shape_inference.infer_shapes(copy, data_prop=True)
 
+
 class _Graph:
     def __init__(self, model: Any) -> None:
         from onnx import numpy_helper
@@ -96,7 +109,10 @@ class _Graph:
         for v in (*g.input, *g.value_info, *g.output):
             t = v.type.tensor_type
             if t.HasField("shape"):
-                self.shapes[v.name] = ([d.dim_value if d.HasField("dim_value") else -1 for d in t.shape.dim], t.elem_type)
+                self.shapes[v.name] = (
+                    [d.dim_value if d.HasField("dim_value") else -1 for d in t.shape.dim],
+                    t.elem_type,
+                )
         for name, init in self.inits.items():
             self.shapes[name] = (list(init.dims), init.data_type)
 
@@ -125,6 +141,7 @@ class _Graph:
             name, seen = node.input[0], seen + 1
         return self.inits.get(name)
 
+
 def _attr(node: Any, name: str, default: Any) -> Any:
     from onnx import helper
 
@@ -133,12 +150,14 @@ def _attr(node: Any, name: str, default: Any) -> Any:
             return helper.get_attribute_value(a)
     return default
 
+
 def _reduce_axes(node: Any, graph: _Graph) -> list[int] | None:
     if len(node.input) > 1 and node.input[1]:
         axes = graph.const(node.input[1])
         return None if axes is None else [int(a) for a in np.atleast_1d(axes)]
     axes = _attr(node, "axes", None)
     return None if axes is None else [int(a) for a in axes]
+
 
 def _temporal_pool_flops(node: Any, graph: _Graph) -> int:
     """(L + 1) per output element for a reduction/pool over exactly the whole last (time) axis; else 0."""
@@ -159,6 +178,7 @@ def _temporal_pool_flops(node: Any, graph: _Graph) -> int:
         if kernel and kernel[-1] == length and all(k == 1 for k in kernel[:-1]) and all(s == 1 for s in spatial[:-1]):
             return (length + 1) * out
     return 0
+
 
 def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
     """Params, thop-style FLOPs, MACs, parameter bytes and the activation peak of a ModelProto at `batch`."""
@@ -222,8 +242,10 @@ def count_onnx(model: Any, batch: int = 1) -> dict[str, Any]:
             "peak_memory_mb": (param_bytes + act) / MB, "param_tensors": len(params), "scalar_params": scalar_uses,
             "nodes": len(graph.model.graph.node), "uncounted_nodes": unknown}
 
+
 def _numel(init: Any) -> int:
     return int(np.prod(init.dims)) if init.dims else 1
+
 
 def _is_float_value(graph: _Graph, name: str) -> bool:
     entry = graph.shapes.get(name)
@@ -231,6 +253,7 @@ def _is_float_value(graph: _Graph, name: str) -> bool:
         return entry[1] in (1, 10, 11, 16)  # float, float16, double, bfloat16
     node = graph.producer.get(name)
     return node is not None and node.op_type == "DequantizeLinear"
+
 
 def _activation_peak(graph: _Graph) -> int:
     """Peak live activation bytes over the node order (views share their input's storage)."""
@@ -275,6 +298,7 @@ def _activation_peak(graph: _Graph) -> int:
         peak = max(peak, sum(s for n, s in size.items() if born[n] <= step <= last.get(n, born[n])))
     return peak
 
+
 def _ort_info(path: Path) -> dict[str, Any]:
     session = ort_session(Path(path))
     return {
@@ -282,6 +306,7 @@ def _ort_info(path: Path) -> dict[str, Any]:
         "outputs": [{"name": o.name, "shape": list(o.shape), "type": o.type} for o in session.get_outputs()],
         "metadata": dict(session.get_modelmeta().custom_metadata_map or {}),
     }
+
 
 def profile_file(path: str | os.PathLike) -> dict[str, Any]:
     """Graph figures of a .onnx (or .ort, via its sibling .onnx) file; pure, no session memory measurement."""
@@ -295,7 +320,9 @@ def profile_file(path: str | os.PathLike) -> dict[str, Any]:
     try:
         result.update(_ort_info(path))
     except Exception as exc:
-        raise OnnxProfileError(f"{path}: ONNX Runtime cannot load it ({str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__})") from None
+        raise OnnxProfileError(
+            f"{path}: ONNX Runtime cannot load it ({first_line(exc, with_type=False, limit=200)})"
+        ) from None
     if suffix == ".onnx":
         source, note = path, "the file itself"
     else:
@@ -315,6 +342,7 @@ def profile_file(path: str | os.PathLike) -> dict[str, Any]:
     else:
         result.update(params=None, flops=None, macs=None, peak_memory_mb=None)
     return result
+
 
 _MEMORY_SCRIPT = r"""
 import json, os, resource, sys
@@ -353,6 +381,7 @@ print(json.dumps({"base": base, "after_session": after_session, "after_runs": af
                   "peak_source": source}))
 """
 
+
 def ort_memory(path: str | os.PathLike, runs: int = 20, timeout: float = 120.0) -> dict[str, Any]:
     """Memory ONNX Runtime takes for `path`, measured in a fresh python process (MB = 2**20 bytes).
 
@@ -378,6 +407,7 @@ def ort_memory(path: str | os.PathLike, runs: int = 20, timeout: float = 120.0) 
                        + (" (VmHWM, the process's own ru_maxrss: Linux's ru_maxrss keeps the parent's peak across "
                           "fork+exec)" if raw["peak_source"] == "VmHWM" else ""))}
 
+
 def onnx_profile_report(path: str | os.PathLike, *, budget_path: str | os.PathLike | None = None,
                         memory: bool = True, runs: int = 20) -> dict[str, Any]:
     """profile_file + ort_memory + the budget check (graph figures against the budget; ORT memory beside it)."""
@@ -397,8 +427,8 @@ def onnx_profile_report(path: str | os.PathLike, *, budget_path: str | os.PathLi
         report["ort_memory"].update(limit_mb=limit, within_limit=report["ort_memory"]["after_runs_mb"] <= limit)
     return report
 
-def format_onnx_profile_report(report: dict[str, Any]) -> str:
 
+def format_onnx_profile_report(report: dict[str, Any]) -> str:
     def fmt(metric: str, value: Any) -> str:
         if value is None:
             return "-"
@@ -407,7 +437,12 @@ def format_onnx_profile_report(report: dict[str, Any]) -> str:
     rows = []
     paper = (report.get("paper") or {}).get("deploy", {})
     budget = report.get("budget") or {}
-    for metric, label in (("params", "params"), ("flops", "FLOPs (thop)"), ("macs", "MACs"), ("peak_memory_mb", "peak memory (MB, analytic)")):
+    for metric, label in (
+        ("params", "params"),
+        ("flops", "FLOPs (thop)"),
+        ("macs", "MACs"),
+        ("peak_memory_mb", "peak memory (MB, analytic)"),
+    ):
         check = budget.get(metric)
         rows.append([label, fmt(metric, report.get(metric)), fmt(metric, paper.get(metric)),
                      fmt(metric, check["limit"]) if check else "-", ("ok" if check["ok"] else "OVER") if check else ""])
@@ -417,10 +452,17 @@ def format_onnx_profile_report(report: dict[str, Any]) -> str:
              table(["", "file", "paper (deploy)", "limit", "budget"], rows)]
     mem = report.get("ort_memory")
     if mem:
-        lim = f" (budget {mem['limit_mb']:.3f} MB: {'ok' if mem['within_limit'] else 'OVER'})" if "limit_mb" in mem else ""
+        lim = (
+            f" (budget {mem['limit_mb']:.3f} MB: {'ok' if mem['within_limit'] else 'OVER'})"
+            if "limit_mb" in mem
+            else ""
+        )
         f = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
-        lines += ["", f"ONNX Runtime (fresh process, 1 thread): +{f(mem['session_mb'])} MB RSS for the session, "
-                      f"+{f(mem['after_runs_mb'])} MB after {mem['runs']} runs{lim}; peak RSS {f(mem['peak_rss_mb'])} MB"]
+        lines += [
+            "",
+            f"ONNX Runtime (fresh process, 1 thread): +{f(mem['session_mb'])} MB RSS for the session, "
+            f"+{f(mem['after_runs_mb'])} MB after {mem['runs']} runs{lim}; peak RSS {f(mem['peak_rss_mb'])} MB",
+        ]
     if report.get("budget") is not None:
         lines += ["", f"{'within budget' if report['within_budget'] else 'OVER BUDGET'} ({report['budget_file']})"]
     return "\n".join(lines)

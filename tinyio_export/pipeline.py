@@ -25,7 +25,6 @@ from .export import export_artifacts
 from .nets import RResNet
 from .profile import profile_model
 from .quantize import default_ate_fn
-from .reparam import reparameterize
 from .report import plot_cdf, plot_int8_layers, plot_trajectory, write_report
 from .util.runners import load_runner
 from .verify import verify
@@ -48,7 +47,9 @@ def machine_description() -> dict[str, Any]:
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(), "torch": str(torch.__version__),
             "onnxruntime": onnxruntime.__version__, "platform": platform.platform()}
 
+
 REFERENCE_RUNNER = "train form (torch)"
+
 
 def median_latency_ms(run, x: np.ndarray, runs: int = 30, warmup: int = 3) -> float:
     """Median wall time of run(x) in milliseconds."""
@@ -60,6 +61,7 @@ def median_latency_ms(run, x: np.ndarray, runs: int = 30, warmup: int = 3) -> fl
         run(x)
         times.append(time.perf_counter() - start)
     return 1e3 * float(np.median(times))
+
 
 def interleaved_latency_ms(runners: dict[str, Any], x: np.ndarray, rounds: int = 5, runs: int = 10,
                            warmup: int = 10) -> dict[str, float]:
@@ -81,6 +83,7 @@ def interleaved_latency_ms(runners: dict[str, Any], x: np.ndarray, rounds: int =
                 samples[name].append(time.perf_counter() - start)
     return {name: 1e3 * float(np.median(t)) for name, t in samples.items()}
 
+
 def _crop_recording(rec: Any, seconds: float) -> Any:
     from dataclasses import replace
 
@@ -88,6 +91,7 @@ def _crop_recording(rec: Any, seconds: float) -> Any:
     gt_n = int(np.searchsorted(rec.gt_t, rec.t[0] + seconds)) if rec.gt_t is not None else None
     return replace(rec, t=rec.t[:n], gyro=rec.gyro[:n], accel=rec.accel[:n], game_rv=rec.game_rv[:n],
                    gt_t=None if gt_n is None else rec.gt_t[:gt_n], gt_xy=None if gt_n is None else rec.gt_xy[:gt_n])
+
 
 def replay_artifacts(artifact_dir: Path, entries: Sequence[dict], sequence_dirs: Sequence[Path],
                      seconds: float) -> dict[str, dict[str, Any]]:
@@ -118,15 +122,21 @@ def replay_artifacts(artifact_dir: Path, entries: Sequence[dict], sequence_dirs:
         }
     return out
 
+
 def budget_table(train_profile: dict | None, deploy_profile: dict, rresnet_profile: dict, budget: Any,
                  rresnet_budget: Any) -> list[dict]:
     """Our TinyIO, TinyIO_deploy and R-ResNet figures beside the paper's Table I (no train row for a
     checkpoint that is already in deploy form)."""
-    rows = [{"model": "TinyIO (train form)", "ours": train_profile, "paper": budget.paper.get("train")}] if train_profile else []
+    rows = (
+        [{"model": "TinyIO (train form)", "ours": train_profile, "paper": budget.paper.get("train")}]
+        if train_profile
+        else []
+    )
     return rows + [
         {"model": "TinyIO_deploy", "ours": deploy_profile, "paper": budget.paper.get("deploy")},
         {"model": "R-ResNet", "ours": rresnet_profile, "paper": rresnet_budget.paper.get("train")},
     ]
+
 
 def deploy(
     checkpoint: str | os.PathLike | None = None, out_dir: str | os.PathLike = "artifacts", *,
@@ -152,6 +162,7 @@ def deploy(
         return _deploy(checkpoint, out, data=data, calib=calib, formats=formats, replay_seconds=replay_seconds,
                        check_seconds=check_seconds, window=window)
 
+
 def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Sequence[str] | None,
             replay_seconds: float, check_seconds: float, window: int | None) -> dict[str, Any]:
     import torch
@@ -169,7 +180,7 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     done(note, "load checkpoint")
 
     with step("fuse RepBlocks and fold BatchNorm; profile") as note:
-        deploy_model = ckpt.model if ckpt.form == "deploy" else reparameterize(ckpt.model)
+        deploy_model = ckpt.deploy_model()
         train_profile = profile_model(ckpt.model).as_dict() if ckpt.form == "train" else None
         deploy_profile = profile_model(deploy_model).as_dict()
         rresnet_profile = profile_model(RResNet().eval()).as_dict()
@@ -199,7 +210,9 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     sequence_dirs = list_sequences(heldout)
     with step("replay held-out sequences through tinyio_runtime (streaming)") as note:
         replays = replay_artifacts(out, manifest["artifacts"], sequence_dirs, replay_seconds)
-        note["detail"] = f"{len(replays)} ONNX Runtime artifacts x {len(sequence_dirs)} sequences x {replay_seconds:g} s"
+        note["detail"] = (
+            f"{len(replays)} ONNX Runtime artifacts x {len(sequence_dirs)} sequences x {replay_seconds:g} s"
+        )
     done(note, "streaming replay")
 
     x1 = np.zeros((1, ckpt.config.in_channels, ckpt.config.window), np.float32)
@@ -222,6 +235,7 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     result["files"] = write_report(result, out, figures)
     return result
 
+
 def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seconds, budget_rows, steps) -> dict:
     verify_by_name = {a.name: a for a in report.artifacts}
     rows = []
@@ -233,35 +247,60 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
         latency = latencies.get(entry["name"])
         replay_info = replays.get(entry["name"])
         rtf = replay_info["realtime_factor"] if replay_info else (step_seconds / (latency / 1e3) if latency else None)
-        rows.append({
-            "name": entry["name"], "format": entry["format"], "path": entry["path"], "size_bytes": entry.get("size_bytes"),
-            "precision": entry.get("precision"), "runtime": entry.get("runtime"),
-            "max_abs_diff": (tensors.details.get("real_vs_fp32") or {}).get("max_abs") if tensors else None,
-            "ate": mean.get("ate"), "rte": mean.get("rte"), "pde": mean.get("pde"),
-            "ate_change_pct": traj.details.get("ate_change_pct") if traj else None,
-            "latency_ms": latency, "realtime_factor": rtf, "realtime_measured": bool(replay_info),
-            "streaming": {k: v for k, v in (replay_info or {}).items() if k != "trajectories"},
-            "verdict": "pass" if res is not None and res.passed else "FAIL",
-        })
+        rows.append(
+            {
+                "name": entry["name"],
+                "format": entry["format"],
+                "path": entry["path"],
+                "size_bytes": entry.get("size_bytes"),
+                "precision": entry.get("precision"),
+                "runtime": entry.get("runtime"),
+                "max_abs_diff": (tensors.details.get("real_vs_fp32") or {}).get("max_abs") if tensors else None,
+                "ate": mean.get("ate"),
+                "rte": mean.get("rte"),
+                "pde": mean.get("pde"),
+                "ate_change_pct": traj.details.get("ate_change_pct") if traj else None,
+                "latency_ms": latency,
+                "realtime_factor": rtf,
+                "realtime_measured": bool(replay_info),
+                "streaming": {k: v for k, v in (replay_info or {}).items() if k != "trajectories"},
+                "verdict": "pass" if res is not None and res.passed else "FAIL",
+            }
+        )
     ref_mean = (report.reference.get("trajectory") or {}).get("mean") or {}
     passed = report.passed and not manifest.get("failed")
     failures = report.failures() + [f"export {f['name']}: {f['error']}" for f in manifest.get("failed", [])
                                     if not any(line.startswith(f["name"] + " ") for line in report.failures())]
     return {
-        "passed": passed, "failures": failures, "checkpoint": {"path": str(ckpt.path), "sha256": ckpt.sha256},
-        "machine": machine_description(), "artifacts": rows, "budget_table": budget_rows,
+        "passed": passed,
+        "failures": failures,
+        "checkpoint": {"path": str(ckpt.path), "sha256": ckpt.sha256},
+        "machine": machine_description(),
+        "artifacts": rows,
+        "budget_table": budget_rows,
         "budget_check": report.budget.to_dict() if report.budget else None,
-        "reference": {"path": ckpt.path.name, "size_bytes": ckpt.path.stat().st_size, "latency_ms": ref_latency,
-                      "realtime_factor": step_seconds / (ref_latency / 1e3), **{k: ref_mean.get(k) for k in ("ate", "rte", "pde")}},
-        "skipped": manifest.get("skipped", []), "steps": steps,
-        "summary": (f"Checkpoint {ckpt.path.name} (sha256 {ckpt.sha256[:12]}…), {len(rows)} artifacts. "
-                    f"max |Δv| and ΔATE are against the training-form model; ATE/RTE/PDE from verify's offline "
-                    f"RoNIN reconstruction on held-out sequences; real-time factor from streaming replay "
-                    f"through tinyio_runtime (ONNX Runtime artifacts) or step time / latency (others)."),
+        "reference": {
+            "path": ckpt.path.name,
+            "size_bytes": ckpt.path.stat().st_size,
+            "latency_ms": ref_latency,
+            "realtime_factor": step_seconds / (ref_latency / 1e3),
+            **{k: ref_mean.get(k) for k in ("ate", "rte", "pde")},
+        },
+        "skipped": manifest.get("skipped", []),
+        "steps": steps,
+        "summary": (
+            f"Checkpoint {ckpt.path.name} (sha256 {ckpt.sha256[:12]}…), {len(rows)} artifacts. "
+            f"max |Δv| and ΔATE are against the training-form model; ATE/RTE/PDE from verify's offline "
+            f"RoNIN reconstruction on held-out sequences; real-time factor from streaming replay "
+            f"through tinyio_runtime (ONNX Runtime artifacts) or step time / latency (others)."
+        ),
         "artifact_notes": "latency: median, batch 1, one thread, each artifact in its own runtime.",
-        "budget_notes": ("FLOPs thop-style, peak memory = weights + activation peak (docs/profiling.md); the paper's "
-                         "TinyIO_deploy FLOPs fit no layout with its parameter counts (docs/architecture.md)."),
+        "budget_notes": (
+            "FLOPs thop-style, peak memory = weights + activation peak (docs/profiling.md); the paper's "
+            "TinyIO_deploy FLOPs fit no layout with its parameter counts (docs/architecture.md)."
+        ),
     }
+
 
 def _figures(out: Path, report: Any, sequences: list, ref_predict, manifest: dict) -> dict[str, list[str]]:
     """Trajectory plots (offline RoNIN reconstruction on the checked crops), CDFs and the int8 layer plot."""

@@ -16,7 +16,10 @@ _LABELS = {"params": "params", "flops": "FLOPs (thop)", "macs": "MACs", "peak_me
 
 
 def profile_report(
-    checkpoint: str | os.PathLike | None = None, *, arch: str | None = None, budget_path: str | os.PathLike | None = None,
+    checkpoint: str | os.PathLike | None = None,
+    *,
+    arch: str | None = None,
+    budget_path: str | os.PathLike | None = None,
     window: int | None = None,
 ) -> dict[str, Any]:
     """Profile a checkpoint (or, with `arch`, the paper's layout with random weights) in both forms.

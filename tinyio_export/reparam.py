@@ -45,8 +45,8 @@ def reparameterize(model: nn.Module) -> nn.Module:
     """Return the deploy form of `model` (eval mode, same dtype and device); the input is untouched.
 
     Every block with a deploy form becomes it (a RepBlock: one k3 conv with bias) and every BatchNorm folds
-    into the conv before it; the result holds no BatchNorm and no multi-branch block. A model in train mode is refused: its BN
-    would use batch statistics, which no fused conv can reproduce.
+    into the conv before it; the result holds no BatchNorm and no multi-branch block. A model in train mode is
+    refused: its BN would use batch statistics, which no fused conv can reproduce.
     """
     if model.training:
         raise ValueError("reparameterize() needs a model in eval mode; call model.eval() first")

@@ -20,13 +20,16 @@ ARTIFACT_HEADERS = ["format", "file", "size", "max |Δv| (m/s)", "ATE (m)", "RTE
                     "latency (ms)", "real-time ×", "verdict"]
 BUDGET_HEADERS = ["model", "params", "paper", "ratio", "FLOPs (thop)", "paper", "ratio", "peak MB", "paper", "ratio"]
 
+
 def _size(n: int | None) -> str:
     if n is None:
         return "-"
     return f"{n / 2**20:.2f} MB" if n >= 2**20 else f"{n / 1024:.0f} KB"
 
+
 def _num(value: Any, fmt: str) -> str:
     return "-" if value is None or (isinstance(value, float) and not np.isfinite(value)) else format(value, fmt)
+
 
 def artifact_rows(report: Mapping[str, Any]) -> list[list[str]]:
     """One row per artifact (the trained model's own row first, as the reference)."""
@@ -46,6 +49,7 @@ def artifact_rows(report: Mapping[str, Any]) -> list[list[str]]:
         ])
     return rows
 
+
 def budget_rows(report: Mapping[str, Any]) -> list[list[str]]:
     """Our figures beside the paper's Table I, one row per model form."""
     rows = []
@@ -58,22 +62,29 @@ def budget_rows(report: Mapping[str, Any]) -> list[list[str]]:
         rows.append(row)
     return rows
 
+
 def format_terminal(report: Mapping[str, Any]) -> str:
     parts = [table(ARTIFACT_HEADERS, artifact_rows(report), align="ll" + "r" * 8 + "l"), "",
              table(BUDGET_HEADERS, budget_rows(report))]
     return "\n".join(parts)
+
 
 def _md_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     lines = ["| " + " | ".join(h.replace("|", "\\|") for h in headers) + " |", "|" + "---|" * len(headers)]
     lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
     return "\n".join(lines)
 
+
 def _html_table(headers: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in headers)
     body = "".join(
-        "<tr>" + "".join(f'<td class="{"bad" if c in ("FAIL", "fail") else ""}">{html.escape(str(c))}</td>' for c in row)
-        + "</tr>" for row in rows)
+        "<tr>"
+        + "".join(f'<td class="{"bad" if c in ("FAIL", "fail") else ""}">{html.escape(str(c))}</td>' for c in row)
+        + "</tr>"
+        for row in rows
+    )
     return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
 
 # ----------------------------------------------------------------------------------------------- plots
 def _pyplot():
@@ -83,6 +94,7 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
 
 def plot_trajectory(path: Path, title: str, ground_truth: np.ndarray, curves: Mapping[str, np.ndarray]) -> Path:
     plt = _pyplot()
@@ -101,6 +113,7 @@ def plot_trajectory(path: Path, title: str, ground_truth: np.ndarray, curves: Ma
     _save_figure(fig, path)
     plt.close(fig)
     return path
+
 
 def plot_cdf(path: Path, metric: str, values: Mapping[str, Sequence[float]]) -> Path:
     """Cumulative distribution of a per-sequence metric for each model (the paper's Fig. 4 style)."""
@@ -121,6 +134,7 @@ def plot_cdf(path: Path, metric: str, values: Mapping[str, Sequence[float]]) -> 
     plt.close(fig)
     return path
 
+
 def plot_int8_layers(path: Path, layers: Sequence[Mapping[str, Any]], excluded: Sequence[str] = ()) -> Path:
     """Per-layer SQNR of the int8 model's activations (lower is worse); layers kept in float marked."""
     plt = _pyplot()
@@ -138,18 +152,24 @@ def plot_int8_layers(path: Path, layers: Sequence[Mapping[str, Any]], excluded: 
     plt.close(fig)
     return path
 
+
 def _save_figure(fig: Any, path: str | os.PathLike) -> None:
     """A PNG written atomically (a killed or failing save never leaves a half-written plot)."""
 
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
+
 # ---------------------------------------------------------------------------------------------- writing
 _CSS = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;margin:1em 0}
-td,th{border:1px solid #ccc;padding:4px 8px;text-align:right;font-size:13px}td:first-child,th:first-child{text-align:left}
+td,th{border:1px solid #ccc;padding:4px 8px;text-align:right;font-size:13px}
+td:first-child,th:first-child{text-align:left}
 th{background:#f3f3f3}td.bad{color:#b00;font-weight:bold}img{max-width:560px;margin:6px;border:1px solid #eee}
 .ok{color:#070}.fail{color:#b00}"""
 
-def write_report(report: Mapping[str, Any], out_dir: str | os.PathLike, figures: Mapping[str, Sequence[str]]) -> dict[str, str]:
+
+def write_report(
+    report: Mapping[str, Any], out_dir: str | os.PathLike, figures: Mapping[str, Sequence[str]]
+) -> dict[str, str]:
     """Write report.md and report.html into out_dir; `figures` maps a section title to PNG file names."""
     out = Path(out_dir)
     verdict = "PASSED" if report.get("passed") else "FAILED"
@@ -164,7 +184,11 @@ def write_report(report: Mapping[str, Any], out_dir: str | os.PathLike, figures:
         md += ["## Skipped", ""] + [f"- {k['name']}: {k['reason']}" for k in report["skipped"]] + [""]
     if report.get("failures"):
         md += ["## Failures", ""] + [f"- {f}" for f in report["failures"]] + [""]
-    md += ["## Steps", "", _md_table(["step", "seconds"], [[s["name"], f"{s['seconds']:.1f}"] for s in report.get("steps", [])])]
+    md += [
+        "## Steps",
+        "",
+        _md_table(["step", "seconds"], [[s["name"], f"{s['seconds']:.1f}"] for s in report.get("steps", [])]),
+    ]
     md_text = "\n".join(md) + "\n"
 
     body = [f"<h1>TinyIO deploy report: <span class='{verdict.lower()}'>{verdict}</span></h1>",
@@ -179,8 +203,13 @@ def write_report(report: Mapping[str, Any], out_dir: str | os.PathLike, figures:
         body.append("<h2>Skipped</h2><ul>" + "".join(
             f"<li>{html.escape(k['name'])}: {html.escape(k['reason'])}</li>" for k in report["skipped"]) + "</ul>")
     if report.get("failures"):
-        body.append("<h2>Failures</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in report["failures"]) + "</ul>")
-    body.append("<h2>Steps</h2>" + _html_table(["step", "seconds"], [[s["name"], f"{s['seconds']:.1f}"] for s in report.get("steps", [])]))
+        body.append(
+            "<h2>Failures</h2><ul>" + "".join(f"<li>{html.escape(f)}</li>" for f in report["failures"]) + "</ul>"
+        )
+    body.append(
+        "<h2>Steps</h2>"
+        + _html_table(["step", "seconds"], [[s["name"], f"{s['seconds']:.1f}"] for s in report.get("steps", [])])
+    )
     html_text = (f"<!doctype html><html><head><meta charset='utf-8'><title>TinyIO deploy report</title>"
                  f"<style>{_CSS}</style></head><body>{''.join(body)}</body></html>\n")
 

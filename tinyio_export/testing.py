@@ -14,7 +14,6 @@ from .checkpoint import Checkpoint, load_checkpoint
 from .export.manifest import MANIFEST_NAME
 from .export.onnx import export_onnx
 from .onnx_file import build_metadata
-from .reparam import reparameterize
 from .util.files import file_sha256
 from .verify import VerifyReport, verify
 
@@ -35,6 +34,7 @@ def assert_parity(ckpt: Any, artifacts: str | os.PathLike, *, data: Any = None, 
         )
     return report
 
+
 def swap_in_scaled_model(ckpt: Any, artifact_dir: str | os.PathLike, *, slot: str = "int8",
                          scale: float = 1.08) -> dict:
     """Put a *different* model into an export folder the way a careless or hostile edit would; returns its entry.
@@ -52,7 +52,7 @@ def swap_in_scaled_model(ckpt: Any, artifact_dir: str | os.PathLike, *, slot: st
     import torch
 
     loaded = ckpt if isinstance(ckpt, Checkpoint) else load_checkpoint(ckpt)
-    deploy = loaded.model if loaded.form == "deploy" else reparameterize(loaded.model)
+    deploy = loaded.deploy_model()
     last = [m for m in deploy.modules() if isinstance(m, torch.nn.Linear)][-1]
     with torch.no_grad():
         last.weight.mul_(scale)

@@ -29,10 +29,12 @@ from .writes import guarded_output
 class TrainInputError(ValueError):
     """Training cannot start as asked (no resume state, an output in the way, an unusable .resume): exit 2."""
 
+
 # what a `.resume` file holds (written by `train` below), checked before anything is loaded from it
 _RESUME_FIELDS = {"settings": dict, "model": dict, "optimizer": dict, "scheduler": dict, "torch_rng": torch.Tensor,
                   "state": dict}
 _STATE_FIELDS = {"epoch": int, "best_val": float, "history": list}
+
 
 def load_resume_state(path: Path) -> dict[str, Any]:
     """The contents of a `.resume` file, weights-only and checked field by field (TrainInputError otherwise)."""
@@ -56,6 +58,7 @@ def load_resume_state(path: Path) -> dict[str, Any]:
                               f"{', '.join(bad[:6])}); {hint}")
     return saved
 
+
 def _check_start(out: Path, resume_path: Path, resume: bool, force: bool) -> None:
     if resume and not resume_path.is_file():
         raise TrainInputError(f"--resume: no resume state {resume_path} (nothing to continue"
@@ -65,6 +68,7 @@ def _check_start(out: Path, resume_path: Path, resume: bool, force: bool) -> Non
         for path in (out, resume_path):
             if path.exists():
                 raise TrainInputError(f"{path} exists; pass --force to start over (or --resume to continue its run)")
+
 
 @dataclass(frozen=True)
 class TrainSettings:
@@ -79,6 +83,7 @@ class TrainSettings:
     threads: int = 1
     max_batches_per_epoch: int | None = None  # cap for quick runs (tests, smoke checks)
 
+
 def _evaluate_loss(model: nn.Module, data: WindowSet, batch_size: int) -> float:
     model.eval()
     total, count = 0.0, 0
@@ -88,6 +93,7 @@ def _evaluate_loss(model: nn.Module, data: WindowSet, batch_size: int) -> float:
             total += float(nn.functional.mse_loss(model(torch.from_numpy(x)), torch.from_numpy(y), reduction="sum"))
             count += y.size
     return total / max(count, 1)
+
 
 def train(
     train_data: WindowSet, val_data: WindowSet, out: str | os.PathLike, settings: TrainSettings,
@@ -113,6 +119,7 @@ def train(
         _check_start(out, resume_path, resume, force)
         return _train(train_data, val_data, out, resume_path, settings, resume=resume, provenance=provenance,
                       progress=progress, config=config, init_state=init_state)
+
 
 def _train(train_data: WindowSet, val_data: WindowSet, out: Path, resume_path: Path, settings: TrainSettings, *,
            resume: bool, provenance: dict[str, Any] | None, progress: bool | None,

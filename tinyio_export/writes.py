@@ -41,12 +41,15 @@ _WRITE_ERROR_TEXTS = ("no space left on device", "disk quota exceeded", "read-on
                       "failed writing file", "file too large")
 _HELD: dict[str, list] = {}  # lock path -> [fd, depth]: one process may re-enter its own lock (deploy -> export)
 
+
 class OutputError(Exception):
     """An output that cannot be written (busy, full, read-only, a symlink or mount point): exit code 2."""
+
 
 def staging_patterns(name: str) -> list[str]:
     """Glob patterns (in the target's parent) of what an interrupted write of `name` can leave behind."""
     return [f".{name}.partial-*", f".{name}.old-*", f".{name}.*.tmp"]
+
 
 def is_write_error(exc: BaseException) -> bool:
     """True for errors that mean the disk refused a write (full, read-only, denied, busy), whatever raised them."""
@@ -56,6 +59,7 @@ def is_write_error(exc: BaseException) -> bool:
         return True
     text = str(exc).lower()
     return isinstance(exc, (OSError, RuntimeError)) and any(t in text for t in _WRITE_ERROR_TEXTS)
+
 
 def describe_write_error(exc: BaseException, target: Path) -> str:
     """One line for a write error: what could not be written and why."""
@@ -68,6 +72,7 @@ def describe_write_error(exc: BaseException, target: Path) -> str:
         lines = str(exc).strip().splitlines()
         reason, where = (lines[0][:200] if lines else type(exc).__name__), target
     return f"cannot write {target}: {reason} ({where}); nothing was written"
+
 
 def check_output_path(target: Path, *, directory: bool, in_place: bool = False) -> None:
     """Refuse, before any work, an output that cannot be written (OutputError, one line).
@@ -97,11 +102,13 @@ def check_output_path(target: Path, *, directory: bool, in_place: bool = False) 
         reason = "read-only file system" if _read_only(parent) else "permission denied"
         raise OutputError(f"cannot write into {parent}: {reason}")
 
+
 def _existing_ancestor(path: Path) -> Path:
     path = Path(os.path.abspath(path))
     while not path.exists() and path != path.parent:
         path = path.parent
     return path
+
 
 def _read_only(path: Path) -> bool:
     try:
@@ -109,9 +116,11 @@ def _read_only(path: Path) -> bool:
     except OSError:
         return False
 
+
 def lock_path(target: Path, inside: bool = False) -> Path:
     """The lock file of `target`: beside it, or (for a folder written in place) inside it."""
     return target / f".tinyio-export{LOCK_SUFFIX}" if inside else target.parent / f".{target.name}{LOCK_SUFFIX}"
+
 
 def _holder(path: Path) -> str:
     try:
@@ -120,6 +129,7 @@ def _holder(path: Path) -> str:
                 f"since {info.get('started_utc')}")
     except (OSError, ValueError, AttributeError):
         return "another process"
+
 
 @contextmanager
 def output_lock(target: str | os.PathLike, inside: bool = False) -> Iterator[Path]:
@@ -167,6 +177,7 @@ def output_lock(target: str | os.PathLike, inside: bool = False) -> Iterator[Pat
             pass
         os.close(fd)
 
+
 def remove_stale(parent: Path, patterns: Iterable[str]) -> list[Path]:
     """Remove what killed runs left in `parent` (files or folders matching `patterns`); call with the lock held."""
     removed = []
@@ -183,6 +194,7 @@ def remove_stale(parent: Path, patterns: Iterable[str]) -> list[Path]:
             removed.append(path)
     return removed
 
+
 def check_free_space(target: Path, needed_bytes: int) -> None:
     """OutputError when the file system of `target` has less free space than `needed_bytes` (an estimate)."""
     where = _existing_ancestor(target.parent)
@@ -190,6 +202,7 @@ def check_free_space(target: Path, needed_bytes: int) -> None:
     if free < needed_bytes:
         raise OutputError(f"not enough free space for {target}: needs about {needed_bytes / MB:.0f} MB, "
                           f"{free / MB:.0f} MB free on {where}")
+
 
 @contextmanager
 def guarded_output(target: str | os.PathLike, *, directory: bool, needed_bytes: int = 0,
@@ -216,6 +229,7 @@ def guarded_output(target: str | os.PathLike, *, directory: bool, needed_bytes: 
             if is_write_error(exc):
                 raise OutputError(describe_write_error(exc, target)) from None
             raise
+
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write a text file (UTF-8) under the guard above and atomically: a report, a JUnit file."""

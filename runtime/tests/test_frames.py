@@ -106,6 +106,7 @@ def test_slerp_shortest_path_and_vectorised():
     b = F.quat_slerp(q0, -q1, u)  # same rotations -> same path
     np.testing.assert_allclose(np.abs(np.sum(a * b, axis=1)), 1.0, atol=1e-12)
     # angle from q0 is u times the (short) angle between q0 and q1
+
     def angle(p, q):
         return 2 * np.arccos(np.clip(np.abs(np.sum(p * q, axis=-1)), 0, 1))
     np.testing.assert_allclose(angle(q0, a), u * angle(q0, q1), atol=1e-9)

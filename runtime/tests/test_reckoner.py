@@ -152,7 +152,7 @@ def test_stream_sample_by_sample_equals_offline(model, model_b1, which):
 def test_push_many_any_chunking_equals_push(model):
     t, g, a, q = stream_data(seconds=40.0, rate=100.0, jitter=0.4, seed=2)
     # sprinkle bad samples: NaN, backwards, repeat, bad quaternion, a gap
-    t = t.copy(); g = g.copy(); q = q.copy()
+    t, g, q = t.copy(), g.copy(), q.copy()
     g[100] = np.nan
     t[200] = t[199] - 0.003
     t[300] = t[299]
@@ -187,7 +187,7 @@ def test_push_many_any_chunking_equals_push(model):
 
 def test_offline_matches_stream_with_bad_input_and_gaps(model):
     t, g, a, q = stream_data(seconds=30.0, seed=3)
-    t = t.copy(); a = a.copy()
+    t, a = t.copy(), a.copy()
     a[50:60] = np.inf
     t[3000:] += 1.0  # gap
     t[4000] = t[3990]

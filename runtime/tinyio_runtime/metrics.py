@@ -255,7 +255,10 @@ def waypoint_metrics(t_est, pos_est, wp_t, wp_xy) -> dict:
     length = path_length(gt)
     span = (t_est > wt[0]) & (t_est < wt[-1])
     full = np.concatenate([est[:1], pos_est[span], est[-1:]])
-    ratio = (lambda a: a / length if length > 0 else float("nan"))
+
+    def ratio(a: float) -> float:
+        return a / length if length > 0 else float("nan")
+
     zero_mean = float(np.mean(zero_err))
     mean_err = float(np.mean(err))
     return {

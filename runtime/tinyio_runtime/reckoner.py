@@ -89,8 +89,15 @@ class ReckonerStats:
 
     def summary(self) -> str:
         parts = [f"{self.samples_accepted}/{self.samples_in} samples accepted"]
-        for name in ("dropped_nonfinite", "dropped_out_of_range", "dropped_bad_quat", "dropped_time_backwards", "dropped_time_repeat",
-                     "quat_renormalized", "nonfinite_velocity"):
+        for name in (
+            "dropped_nonfinite",
+            "dropped_out_of_range",
+            "dropped_bad_quat",
+            "dropped_time_backwards",
+            "dropped_time_repeat",
+            "quat_renormalized",
+            "nonfinite_velocity",
+        ):
             v = getattr(self, name)
             if v:
                 parts.append(f"{name.replace('_', ' ')}: {v}")

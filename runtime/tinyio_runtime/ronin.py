@@ -303,7 +303,9 @@ def _read_info(info_file: Path) -> dict:
         with open(info_file, encoding="utf-8-sig") as f:
             return json.load(f)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
-        raise SequenceFormatError(f"{info_file}: cannot read JSON ({str(e).splitlines()[0] if str(e) else e!r})") from None
+        raise SequenceFormatError(
+            f"{info_file}: cannot read JSON ({str(e).splitlines()[0] if str(e) else e!r})"
+        ) from None
 
 
 def _read_hdf5(data_file: Path, require_gt: bool) -> dict:
@@ -542,4 +544,3 @@ def write_sequence(path, *, ts, gyro_uncalib, acce, game_rv, tango_pos, tango_or
         raise
     shutil.rmtree(old, ignore_errors=True)
     return path
-

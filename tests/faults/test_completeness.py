@@ -63,7 +63,8 @@ def test_require_names_the_formats_a_subset_folder_holds(tmp_path, capsys):
 
 def test_the_operator_config_and_reference_inputs_are_hashed(tmp_path, capsys):
     ckpt, art, manifest = copy_export(tmp_path)
-    assert {f["path"] for f in manifest["files"]} == {"reference_inputs.npz", "tinyio.required_operators.config"}
+    kit = set(manifest["conformance"]["files"])  # the conformance kit's files are hashed too
+    assert {f["path"] for f in manifest["files"]} == {"reference_inputs.npz", "tinyio.required_operators.config"} | kit
     config = art / "tinyio.required_operators.config"
     config.write_text(config.read_text() + "ai.onnx;18;Einsum\n")
     code, out, _ = verify_cli(capsys, ckpt, art)

@@ -12,7 +12,7 @@ from _faults import copy_export, entry, one_line_error, verify_cli, write_manife
 
 from tinyio_export.data.check_windows import crop_sequences
 from tinyio_export.testing import swap_in_scaled_model
-from tinyio_export.verify import _trajectory_check
+from tinyio_export.verify.checks import trajectory_check
 from tinyio_export.verify_rules import effective_bounds, int8_error_figures, project_bounds, tolerance_problems
 
 
@@ -91,12 +91,12 @@ def test_int8_trajectory_bound_is_two_sided(heldout_crops):
     result = evaluate_sequences(model, heldout_crops)
     ref = {"mean": {k: v * 1.25 for k, v in result["mean"].items()},
            "sequences": [{**s, "ate": s["ate"] * 1.25} for s in result["sequences"]], "velocities": np.zeros((0, 2))}
-    check = _trajectory_check({"precision": "int8", "tolerance": {"ate_change_pct": 5.0}}, model, heldout_crops,
+    check = trajectory_check({"precision": "int8", "tolerance": {"ate_change_pct": 5.0}}, model, heldout_crops,
                               ref, 200)
     assert check.details["ate_change_pct"] == pytest.approx(-20.0)
     assert check.status == "failed" and "beyond ±5 %" in check.message
     ref_same = {**result, "velocities": np.zeros((0, 2))}
-    same = _trajectory_check({"precision": "int8"}, model, heldout_crops, ref_same, 200)
+    same = trajectory_check({"precision": "int8"}, model, heldout_crops, ref_same, 200)
     assert same.status == "passed" and same.details["rule"] == "either way"
 
 

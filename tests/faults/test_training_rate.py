@@ -37,7 +37,7 @@ def test_train_leaves_out_imu_only_sequences(at_100hz, tmp_path, capsys):
 
 def test_verify_and_export_read_sequences_at_200hz(at_100hz):
     from tinyio_export.export.inputs import load_sequences_for as export_sequences
-    from tinyio_export.verify import _load_sequences as verify_sequences
+    from tinyio_export.verify.job import load_check_sequences as verify_sequences
 
     for seqs in (verify_sequences(str(at_100hz))[0], export_sequences(at_100hz, "calibration")):
         assert len(seqs) == 2

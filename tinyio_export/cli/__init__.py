@@ -17,18 +17,18 @@ from ..export import ExportInputError
 from ..util.errors import EXIT_UNUSABLE, UsageError
 from ..verify import VerifyInputError
 from ..writes import OutputError, describe_write_error, is_write_error
-from . import calibrate_speed, deploy, evaluate, export, fuse, profile, simulate, train, verify
+from . import calibrate_speed, conformance, deploy, evaluate, export, fuse, profile, simulate, train, verify
 from .args import OneLineParser
 
 # In help order.
-COMMANDS: tuple[Any, ...] = (profile, fuse, calibrate_speed, simulate, train, evaluate, deploy, export, verify)
+COMMANDS: tuple[Any, ...] = (profile, fuse, calibrate_speed, simulate, train, evaluate, deploy, export, verify,
+                             conformance)
 
 # Errors that mean "this input cannot be used": one line, exit 2, never a traceback. OSError covers an
 # unwritable or read-only --out, a directory given for a file (--junit DIR, --out DIR), a full disk.
 _UNUSABLE: tuple[type[BaseException], ...] = (
     CheckpointError, BudgetError, ExportInputError, VerifyInputError, UsageError, OutputError, FileNotFoundError,
     FileExistsError, OSError)
-
 
 
 def build_parser() -> OneLineParser:

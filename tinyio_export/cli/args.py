@@ -82,6 +82,14 @@ def output_file(path: str | Path, flag: str, *, parent_made: bool = False) -> Pa
     return out
 
 
+def new_output_file(path: str | Path, flag: str, force: bool) -> Path:
+    """`output_file` for a file the command makes (its folder too), refused when it exists unless `force`."""
+    out = output_file(path, flag, parent_made=True)
+    if out.exists() and not force:
+        raise UsageError(f"{out} exists; pass --force to overwrite it")
+    return out
+
+
 def output_folder(path: str | Path, flag: str) -> Path:
     """`path` as a folder to write into, checked before any work is done: not a file, and writable."""
     out = Path(path)
@@ -101,6 +109,13 @@ def add_window_argument(p: argparse.ArgumentParser) -> None:
         help="window length of a checkpoint without our config (default: RoNIN's config.json beside "
         "it or above checkpoints/, else inferred from the head; ambiguous is refused)",
     )
+
+
+def add_file_output_arguments(p: argparse.ArgumentParser) -> None:
+    """`--force`, `--json` and `--window N`: what every command that writes one checkpoint file takes."""
+    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_window_argument(p)
 
 
 def dump_json(obj: Any) -> None:

@@ -12,7 +12,7 @@ from ..profile import count_params
 from ..speed_gain import SpeedGainError, apply_speed_gain, fit_speed_gain
 from ..util.errors import EXIT_OK, UsageError
 from ..writes import guarded_output
-from .args import add_window_argument, dump_json, int_at_least, output_file
+from .args import add_file_output_arguments, dump_json, int_at_least, new_output_file
 from .train import load_sources
 
 
@@ -36,16 +36,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", required=True, help="calibrated checkpoint to write")
     p.add_argument("--step", type=int_at_least(1), default=10, help="window step in frames (default 10)")
     p.add_argument("--threads", type=int_at_least(1, 1024), default=1, help="torch threads")
-    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
-    p.add_argument("--json", action="store_true")
-    add_window_argument(p)
+    add_file_output_arguments(p)
     p.set_defaults(func=run)
 
-def run(args: argparse.Namespace) -> int:
 
-    out = output_file(args.out, "--out", parent_made=True)
-    if out.exists() and not args.force:
-        raise UsageError(f"{out} exists; pass --force to overwrite it")
+def run(args: argparse.Namespace) -> int:
+    """Fit the speed gain on the walks of --data and write the calibrated checkpoint."""
+    out = new_output_file(args.out, "--out", args.force)
     ckpt = load_checkpoint(args.checkpoint, window=args.window)
     sources = load_sources(args.data)
     for path, reason in sources.skipped:

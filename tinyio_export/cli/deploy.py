@@ -42,8 +42,9 @@ def register(subparsers: Any) -> None:
     add_window_argument(p)
     p.set_defaults(func=run)
 
-def run(args: argparse.Namespace) -> int:
 
+def run(args: argparse.Namespace) -> int:
+    """Run the whole deploy job and print its tables; exit 1 when a check failed."""
     formats = format_list(args.formats)
     result = deploy(
         args.checkpoint,

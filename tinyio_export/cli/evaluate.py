@@ -41,7 +41,9 @@ def register(subparsers: Any) -> None:
     add_window_argument(p)
     p.set_defaults(func=run)
 
+
 def run(args: argparse.Namespace) -> int:
+    """ATE / RTE / PDE on RoNIN-layout sequences, or the waypoint metrics on Android logs."""
     from tinyio_runtime.android import find_android_logs
 
     if args.data and (Path(args.data).is_file() or find_android_logs(args.data)):
@@ -89,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         for s in skipped:
             print(f"skipped {s['sequence']}: {s['reason']}")
     return EXIT_CHECK_FAILED if skipped else EXIT_OK
+
 
 def run_on_recordings(args: Any) -> int:
     """`tinyio-export evaluate MODEL --data LOGS`: the recordings form of the command (exit 1 if a walk was

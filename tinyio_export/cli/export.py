@@ -39,6 +39,7 @@ def register(subparsers: Any) -> None:
     add_window_argument(p)
     p.set_defaults(func=run)
 
+
 def summary(manifest: dict) -> str:
     """The export as a table, then its failures, skips and the mobile / int8 verdicts."""
 
@@ -56,12 +57,23 @@ def summary(manifest: dict) -> str:
         lines.append(f"{f['name']}: {f['error']}")
     for s in manifest["skipped"]:
         lines.append(f"{s['name']} skipped: {s['reason']}")
+    kit = manifest.get("conformance") or {}
+    if kit.get("written"):
+        lines.append(f"conformance kit: {kit['path']}/ ({', '.join(kit['precisions'])}; {kit['windows']} golden "
+                     f"windows, {kit['trajectory_rows']['fp32']}-row stream trajectory; docs/streaming-contract.md)")
+    elif kit:
+        lines.append(f"conformance kit not written: {kit['reason']}")
     mobile = next((a for a in manifest["artifacts"] if a["name"] == "mobile"), None)
     if mobile:
         u = mobile["mobile_usability"]
-        lines.append("mobile EPs: " + ", ".join(
-            f"{ep} {u[ep]['verdict']} ({u[ep]['supported_nodes']}/{u[ep]['nodes']} nodes, {u[ep]['partitions']} partition(s))"
-            for ep in ("nnapi", "coreml_mlprogram", "coreml_neuralnetwork")))
+        lines.append(
+            "mobile EPs: "
+            + ", ".join(
+                f"{ep} {u[ep]['verdict']} ({u[ep]['supported_nodes']}/{u[ep]['nodes']} nodes, "
+                f"{u[ep]['partitions']} partition(s))"
+                for ep in ("nnapi", "coreml_mlprogram", "coreml_neuralnetwork")
+            )
+        )
     int8 = next((a for a in manifest["artifacts"] if a["name"] == "int8"), None)
     if int8:
         q = int8["quantization"]
@@ -70,8 +82,9 @@ def summary(manifest: dict) -> str:
                      f"ATE {q['ate_change_pct']:+.2f} % ({len(q['excluded_nodes'])} node(s) in float); latency {lat}")
     return "\n".join(lines)
 
-def run(args: argparse.Namespace) -> int:
 
+def run(args: argparse.Namespace) -> int:
+    """Export every requested format into --out and print the summary; exit as `export.exit_code`."""
     checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
         manifest = export_artifacts(

@@ -7,10 +7,9 @@ from typing import Any
 
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..profile import count_params
-from ..reparam import reparameterize
-from ..util.errors import EXIT_OK, UsageError
+from ..util.errors import EXIT_OK
 from ..writes import guarded_output
-from .args import add_window_argument, dump_json, output_file
+from .args import add_file_output_arguments, dump_json, new_output_file
 
 
 def register(subparsers: Any) -> None:
@@ -22,19 +21,16 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("checkpoint", nargs="?", help="checkpoint; default: the bundled demo checkpoint")
     p.add_argument("--out", required=True, help="output checkpoint path (e.g. deploy.pt)")
-    p.add_argument("--force", action="store_true", help="overwrite --out if it exists")
-    p.add_argument("--json", action="store_true")
-    add_window_argument(p)
+    add_file_output_arguments(p)
     p.set_defaults(func=run)
 
+
 def run(args: argparse.Namespace) -> int:
-
-    out = output_file(args.out, "--out", parent_made=True)
+    """Write the deploy-form checkpoint of --checkpoint."""
+    out = new_output_file(args.out, "--out", args.force)
     ckpt = load_checkpoint(args.checkpoint, window=args.window)
-    if out.exists() and not args.force:
-        raise UsageError(f"{out} exists; pass --force to overwrite it")
 
-    deploy = ckpt.model if ckpt.form == "deploy" else reparameterize(ckpt.model)
+    deploy = ckpt.deploy_model()
     with guarded_output(out, directory=False, needed_bytes=8 * count_params(deploy) + 2**20):
         save_checkpoint(
             out, deploy, provenance={"source": str(ckpt.path), "source_sha256": ckpt.sha256, "made_by": "fuse"}

@@ -31,8 +31,9 @@ def register(subparsers: Any) -> None:
     add_window_argument(p)
     p.set_defaults(func=run)
 
-def run(args: argparse.Namespace) -> int:
 
+def run(args: argparse.Namespace) -> int:
+    """Print the profile of a checkpoint (or an .onnx/.ort) beside the budget; exit 1 over it."""
     if args.checkpoint and Path(args.checkpoint).suffix.lower() in (".onnx", ".ort"):
 
         try:

@@ -32,8 +32,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
-def run(args: argparse.Namespace) -> int:
 
+def run(args: argparse.Namespace) -> int:
+    """Simulate the sequences and write them in RoNIN's layout."""
     try:
         check_simulation_size(args.minutes, args.sequences)
     except ValueError as exc:

@@ -51,6 +51,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
+
 def load_sources(paths: list[str]) -> Any:
     """Every sequence and walk below `paths` (`data.training_set.find_sources`); an unusable folder is a UsageError."""
     from tinyio_runtime.ronin import SequenceFormatError
@@ -60,8 +61,9 @@ def load_sources(paths: list[str]) -> Any:
     except (SequenceFormatError, DataSourceError) as exc:
         raise UsageError(str(exc).splitlines()[0]) from None
 
-def run(args: argparse.Namespace) -> int:
 
+def run(args: argparse.Namespace) -> int:
+    """Train (or fine-tune) on --data, validated on --val-data, and write the best checkpoint."""
     out = output_file(args.out, "--out", parent_made=True)
     sources = load_sources(args.data)
     if args.val_data:

@@ -4,14 +4,15 @@ from __future__ import annotations
 from typing import Any
 
 from ..checkpoint import load_checkpoint
+from ..export.formats import DEFAULT_REQUIRED
 from ..util.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
-from ..verify import DEFAULT_REQUIRED, VerifyInputError, verify
+from ..verify import VerifyInputError, verify
 from ..writes import atomic_write_text
 from .args import add_window_argument, finite_float, int_at_least, output_file
 
 
 def run(args: Any) -> int:
-
+    """Verify the export folder against the checkpoint; exit 0 passed, 1 a check failed."""
     for flag, path in (("--junit", args.junit), ("--report", args.report)):
         if path:
             output_file(path, flag, parent_made=True)  # a directory is refused before the checks run, not after
@@ -33,6 +34,7 @@ def run(args: Any) -> int:
         print(report.format_table())
     return EXIT_OK if report.passed else EXIT_CHECK_FAILED
 
+
 def register(subparsers: Any) -> None:
     """Add `verify` to the `tinyio-export` parser."""
     p = subparsers.add_parser(
@@ -45,7 +47,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("artifact_dir", help="the export folder (holds manifest.json)")
     p.add_argument("--data", help="RoNIN-layout sequences (default: the bundled synthetic held-out sequences)")
     p.add_argument("--budget", help="budget TOML (default: models/<arch>/budget.toml)")
-    p.add_argument("--windows", type=int_at_least(1), default=256, help="real windows in the tensor check (default 256)")
+    p.add_argument(
+        "--windows", type=int_at_least(1), default=256, help="real windows in the tensor check (default 256)"
+    )
     p.add_argument("--seconds", type=finite_float(0.0, inclusive_low=True), default=180.0,
                    help="seconds of data per artifact in the trajectory check")
     p.add_argument("--threads", type=int_at_least(1, 1024), default=1,

@@ -57,7 +57,9 @@ def select_windows(sequences: Sequence[Any], window: int, count: int, seed: int)
     if not parts:
         raise NoUsableWindows(f"no sequence is longer than one window ({window} frames)")
     pool = np.concatenate(parts)
-    extremes = sorted({int(i) for i in np.argmax(pool.max(axis=2), axis=0)} | {int(i) for i in np.argmin(pool.min(axis=2), axis=0)})
+    extremes = sorted(
+        {int(i) for i in np.argmax(pool.max(axis=2), axis=0)} | {int(i) for i in np.argmin(pool.min(axis=2), axis=0)}
+    )
     rest = np.setdiff1d(np.arange(len(pool)), extremes)
     rng = np.random.default_rng(seed)
     sample = rng.choice(rest, size=min(max(count - len(extremes), 0), len(rest)), replace=False) if len(rest) else rest

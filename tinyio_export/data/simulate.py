@@ -117,6 +117,7 @@ _Z = np.array([0.0, 0.0, 1.0])
 
 # --------------------------------------------------------------------------- jets
 
+
 class _Jet:
     """A signal with its first two time derivatives: (v, d1, d2); arithmetic applies the chain rule."""
 
@@ -169,9 +170,11 @@ class _Jet:
         s, c = np.sin(self.v), np.cos(self.v)
         return _Jet(c, -s * self.d1, -c * self.d1**2 - s * self.d2)
 
+
 def _smoothstep(x):
     """Quintic smoothstep S(x) on [0, 1] and its derivatives (all vanish at 0 and 1 except S)."""
     return x**3 * (10.0 - 15.0 * x + 6.0 * x * x), 30.0 * x * x * (1.0 - x) ** 2, 60.0 * x * (1.0 - x) * (1.0 - 2.0 * x)
+
 
 def _ramps(t, starts, durs, deltas) -> _Jet:
     """Sum of non-overlapping smoothstep ramps: event k adds ``deltas[k]`` over ``[starts[k], starts[k]+durs[k]]``."""
@@ -193,6 +196,7 @@ def _ramps(t, starts, durs, deltas) -> _Jet:
         np.where(valid, dl * s2 / d**2, 0.0),
     )
 
+
 def _sines(t, rng, amp, period_range, k=3) -> _Jet:
     """Slow smooth random process: sum of ``k`` sinusoids with random periods/phases, RMS ~ ``amp``."""
     periods = rng.uniform(period_range[0], period_range[1], k)
@@ -203,6 +207,7 @@ def _sines(t, rng, amp, period_range, k=3) -> _Jet:
     s, c = np.sin(arg), np.cos(arg)
     return _Jet(s @ a, c @ (a * w), -(s @ (a * w * w)))
 
+
 def _integrate(rate: _Jet, h: float, x0: float) -> _Jet:
     """Jet of ``x(t) = x0 + int rate``: trapezoid + Euler-Maclaurin end correction (O(h^4))."""
     f, f1 = rate.v, rate.d1
@@ -212,11 +217,13 @@ def _integrate(rate: _Jet, h: float, x0: float) -> _Jet:
     x -= (h * h / 12.0) * (f1 - f1[0])
     return _Jet(x + x0, f, f1)
 
+
 def _axis_factor(axis, angle: _Jet):
     """Elementary rotation about a fixed axis: quaternion (N, 4) and its body rate (N, 3)."""
     half = 0.5 * angle.v
     q = np.concatenate([np.cos(half)[:, None], np.sin(half)[:, None] * axis], axis=1)
     return q, angle.d1[:, None] * axis
+
 
 def _chain(factors, n):
     """Compose ``F1 F2 ... Fn`` and the body angular rate ``sum_i conj(F_{>i}) w_i F_{>i}``."""
@@ -228,8 +235,10 @@ def _chain(factors, n):
         q_acc = frames.quat_mul(q_i, q_acc)
     return q_acc, omega
 
+
 def _qaxis(axis, angle):
     return frames.quat_from_axis_angle(axis, angle)
+
 
 def _random_quat(rng):
     q = rng.normal(size=4)
@@ -237,12 +246,14 @@ def _random_quat(rng):
 
 # --------------------------------------------------------------------------- schedules
 
+
 def _walk_speed(rng) -> float:
     """A walking speed: near the preferred speed (normal, clipped) or anywhere in the range (uniform)."""
     w = WALK_SPEED
     if rng.random() < w["preferred_share"]:
         return float(np.clip(rng.normal(w["preferred"], w["preferred_sd"]), w["min"], w["max"]))
     return float(rng.uniform(w["min"], w["max"]))
+
 
 def _speed_schedule(rng, duration):
     starts, durs, deltas = [], [], []
@@ -263,6 +274,7 @@ def _speed_schedule(rng, duration):
         t += dur + (rng.uniform(1.0, 8.0) if target == 0.0 else rng.uniform(3.0, 25.0))
     return starts, durs, deltas
 
+
 def _heading_schedule(rng, duration):
     starts, durs, deltas = [], [], []
     t = rng.uniform(0.5, 6.0)
@@ -281,6 +293,7 @@ def _heading_schedule(rng, duration):
 
 # --------------------------------------------------------------------------- placements
 
+
 def _locked_phase(rng) -> float:
     """Phase of a gait-driven phone motion relative to the gait: fixed, with a small per-walker jitter.
 
@@ -288,6 +301,7 @@ def _locked_phase(rng) -> float:
     would scramble the cue that tells forward from backward.
     """
     return float(rng.normal(0.0, 0.25))
+
 
 def _placement_model(placement, rng, tau, s, k, phi, inv_w2):
     """Lever arm (heading frame, relative to the torso), dynamic rotations (heading frame) and base quaternion.
@@ -352,6 +366,7 @@ def _placement_model(placement, rng, tau, s, k, phi, inv_w2):
     off = [_Jet.lift(o) if isinstance(o, _Jet) else _Jet(np.full(n, float(o)), 0.0, 0.0) for o in off]
     return off, dyn, base, side
 
+
 def _impacts(rng, k, s, phi_wander, f0, amp_ranges, rate: bool):
     """Heel-strike vibration: per axis, harmonics 2..IMPACT_HARMONICS of the (wandering) gait phase.
 
@@ -377,6 +392,7 @@ def _impacts(rng, k, s, phi_wander, f0, amp_ranges, rate: bool):
 
 # --------------------------------------------------------------------------- public API
 
+
 def check_simulation_size(minutes: float, sequences: int = 1, rate_hz: float = 200) -> None:
     """ValueError unless 0 < minutes <= MAX_MINUTES, 1 <= sequences <= MAX_SEQUENCES, 0 < rate_hz <= MAX_RATE_HZ."""
     if isinstance(minutes, bool) or not isinstance(minutes, (int, float)) or not 0 < minutes <= MAX_MINUTES:
@@ -386,6 +402,7 @@ def check_simulation_size(minutes: float, sequences: int = 1, rate_hz: float = 2
         raise ValueError(f"sequences must be an integer in [1, {MAX_SEQUENCES}], got {sequences!r}")
     if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not 0 < rate_hz <= MAX_RATE_HZ:
         raise ValueError(f"rate_hz must be in (0, {MAX_RATE_HZ:g}], got {rate_hz!r}")
+
 
 def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool = True,
                       placement: Optional[str] = None, imu: Optional[dict] = None) -> dict:
@@ -547,9 +564,11 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
         "truth": truth,
     }
 
+
 def sequence_seed(seed: int, index: int) -> int:
     """Seed of sequence ``index`` in a dataset generated with ``seed`` (from ``SeedSequence([seed, index])``)."""
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
 
 def simulate_dataset(out_dir, sequences: int, minutes: float, seed: int,
                      progress: Optional[Callable[[int, int], None]] = None, *,
@@ -573,15 +592,18 @@ def simulate_dataset(out_dir, sequences: int, minutes: float, seed: int,
         out.mkdir(parents=True, exist_ok=True)
         return _simulate_into(out, n, minutes, seed, progress, rate_hz=rate_hz, noise=noise)
 
+
 # What a killed write_sequence leaves in the dataset folder (removed by the next run, under its lock), and the
 # disk a sequence takes: 1.73 MB per minute at 200 Hz measured (the bundled held-out split), 2 with a margin.
 SEQUENCE_STAGING = (".seq_*.tmp-*", ".seq_*.old-*")
 BYTES_PER_SEQUENCE_MINUTE = 2 * 2 ** 20
 
+
 def _needed_bytes(sequences: int, minutes: float, rate_hz: float) -> int:
     """Disk the dataset will take (0 when the arguments are not finite: the simulator refuses those itself)."""
     total = BYTES_PER_SEQUENCE_MINUTE * max(sequences, 0) * float(minutes) * float(rate_hz) / 200
     return int(total) if np.isfinite(total) and total > 0 else 0
+
 
 def _simulate_into(out: Path, n: int, minutes: float, seed: int, progress: Optional[Callable[[int, int], None]], *,
                    rate_hz: float, noise: bool) -> list:

@@ -21,9 +21,9 @@ import torch
 from ..checkpoint import Checkpoint, load_checkpoint
 from ..nets import config_to_dict
 from ..quantize import calibration_windows
-from ..reparam import reparameterize
 from ..writes import check_free_space, guarded_output
 from . import manifest as mf
+from .conformance import write_conformance_kit
 from .context import ExportContext, ExportOptions
 from .errors import ExportInputError
 from .formats import parse_formats
@@ -104,7 +104,7 @@ def _export_locked(ckpt: Any, out: Path, wanted: list[str], explicit: bool, *, c
                    progress: bool, heldout_dir: Any, latency_runs: int, max_calib_windows: int, reference_count: int,
                    max_excluded: int | None) -> dict:
     reference_model = ckpt.model.eval()
-    deploy = reference_model if ckpt.form == "deploy" else reparameterize(reference_model)
+    deploy = ckpt.deploy_model()
     config = deploy.config
 
     # data: calibration (int8 + reference inputs), held-out (int8's default ATE criterion)
@@ -137,6 +137,7 @@ def _export_locked(ckpt: Any, out: Path, wanted: list[str], explicit: bool, *, c
         for base in ctx.run(wanted, options):  # written only because others are made from it
             ctx.path(base).unlink(missing_ok=True)
         shutil.rmtree(work, ignore_errors=True)
+        manifest["conformance"] = write_conformance_kit(staging, manifest)
         manifest["files"] = mf.folder_files(staging, manifest)
         mf.write_manifest(staging, manifest)
         _swap_in(staging, out)

@@ -35,6 +35,7 @@ class ExportOptions:
     latency_runs: int = 300
     max_excluded: int | None = 64
 
+
 @dataclass
 class ExportContext:
     """The state every format's write function shares (see `formats.Format.write`)."""
@@ -191,7 +192,9 @@ class ExportContext:
         except Exception as exc:  # CheckFailed, ExportInputError, or the exporter's own error
             if is_write_error(exc):  # a full or read-only disk fails every later format too: stop the export
                 raise
-            kind = "check" if isinstance(exc, CheckFailed) else "input" if isinstance(exc, ExportInputError) else "error"
+            kind = (
+                "check" if isinstance(exc, CheckFailed) else "input" if isinstance(exc, ExportInputError) else "error"
+            )
             entry = {"name": name, "error": str(exc) if kind != "error" else first_line(exc, limit=400), "kind": kind}
             entry.update(getattr(exc, "details", {}))
             self.manifest["failed"].append(entry)

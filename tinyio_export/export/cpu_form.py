@@ -1,12 +1,11 @@
 """The CPU graph form of the plain ONNX file: the same network, arranged for ONNX Runtime's fast CPU kernels.
 
-Two facts measured on ONNX Runtime 1.32's CPU provider (docs/performance.md) shape it:
+Two facts about ONNX Runtime's CPU provider shape it (measured: docs/performance.md):
 
 * 2-D convolutions run through its blocked-layout (NCHWc) kernels, 1-D ones through im2col + GEMM: the
   same conv is faster as a Conv2d with a (1, k) kernel on a [B, C, 1, L] tensor.
-* A broadcast multiply of a [B, C, L] tensor by a [B, C, 1] or [B, 1, L] one costs about 5 us at TinyIO's
-  sizes (a loop over C spans of L elements), a same-shape one under 1 us, and most of DPAA's time is
-  such broadcasts.
+* A broadcast multiply of a [B, C, L] tensor by a [B, C, 1] or [B, 1, L] one costs several times a
+  same-shape one (a loop over C spans of L elements), and most of DPAA's time is such broadcasts.
 
 So `to_cpu_form` returns a copy in which
 
@@ -22,18 +21,16 @@ The result equals the input model up to float rounding (checked at export); the 
 [batch, 6, window] -> velocity [batch, 2]) and every parameter are unchanged. DPAA stays in 1-D, where
 its channel mean becomes the batch-invariant MatMul of `export.onnx`.
 
-The int8 file's source (graph form ``cpu-int8``) goes two steps further, for ONNX Runtime's int8 kernels:
+The int8 file's source (`forms.CPU_INT8`) goes two steps further, for ONNX Runtime's int8 kernels:
 
-* ``planar_attention=True`` runs DPAA on [B, C, 1, L] too (`PlanarDPAA`), so that all the stages are one
-  2-D region: ORT runs quantized convs in NHWC, and each 1-D DPAA between them cost a pair of layout
-  Transposes (87 in the int8 graph, 2 now);
-* ``per_sensor_stem=True`` writes the stem conv as a gyro conv plus an accel conv (`PerSensorConv`), so
-  int8 gives each sensor its own input scale and the stem can be quantized; a float stem left its max
-  pool on ORT's slow uint8 NCHW pooling path (~1 ms at batch 20).
+* `planar_attention` runs DPAA on [B, C, 1, L] too (`PlanarDPAA`), so that all the stages are one 2-D
+  region: ORT runs quantized convs in NHWC, and each 1-D DPAA between them costs a pair of layout Transposes;
+* `per_sensor_stem` writes the stem conv as a gyro conv plus an accel conv (`PerSensorConv`), so int8 gives
+  each sensor its own input scale and the stem can be quantized (a float stem leaves its max pool on ORT's
+  slow uint8 NCHW pooling path).
 
-Measured on the demo checkpoint (docs/performance.md) the int8 file from this form is faster at every
-batch size and closer to fp32 in ATE; the fp32 file keeps DPAA in 1-D (its planar form measured 3-7 %
-slower) and one stem conv.
+docs/performance.md has the measurements: the int8 file from this form is faster and closer to fp32 in ATE;
+the fp32 file keeps DPAA in 1-D (its planar form was slower in fp32) and one stem conv.
 """
 from __future__ import annotations
 
@@ -107,8 +104,7 @@ def to_cpu_form(model: nn.Module, form: GraphForm = CPU) -> nn.Module:
 
     `forms.CPU` (conv blocks in 2-D, DPAA streamlined) is the fp32 file's; `forms.CPU_CONV1D` streamlines DPAA only
     and keeps the 1-D convs: the source of the fp16 file, because ONNX Runtime's float16 2-D conv kernels round
-    differently (measured on the demo checkpoint's -2000 deg/s edge case: max |dv| 0.048 m/s from the 2-D form,
-    0.011 m/s from the 1-D one). `forms.CPU_INT8` runs DPAA in 2-D as well and writes the conv reading the input
+    differently (docs/export.md); `forms.CPU_INT8` runs DPAA in 2-D as well and writes the conv reading the input
     as a `PerSensorConv`: the int8 file's source.
     """
     if form.planar_attention and not form.conv2d:

@@ -19,14 +19,16 @@ from .mobile import to_mobile
 if TYPE_CHECKING:
     from .context import ExportContext, ExportOptions
 
+
 def executorch_version() -> str:
     """The installed executorch version; raises ToolMissing when it cannot be imported."""
     try:
         import executorch  # noqa: F401
     except Exception as exc:  # ImportError, or a broken install
-        raise ToolMissing(f"executorch is not installed ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
-                          "install it with `pip install executorch` (or the `executorch` extra) to write the .pte"
-                          ) from None
+        raise ToolMissing(
+            f"executorch is not installed ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
+            "install it with `pip install executorch` (or the `executorch` extra) to write the .pte"
+        ) from None
     try:
         from importlib.metadata import version
 
@@ -34,7 +36,10 @@ def executorch_version() -> str:
     except Exception:  # pragma: no cover
         return getattr(executorch, "__version__", "unknown")
 
-def export_executorch(deploy: nn.Module, path: Path, probe: np.ndarray) -> dict[str, Any]:  # pragma: no cover - needs executorch
+
+def export_executorch(
+    deploy: nn.Module, path: Path, probe: np.ndarray
+) -> dict[str, Any]:  # pragma: no cover - needs executorch
     """torch.export -> to_edge_transform_and_lower(XnnpackPartitioner) -> to_executorch, written atomically.
 
     Lowered from the Conv2d form (`mobile.to_mobile`, same input contract): executorch 1.5.1's XNNPACK
@@ -50,6 +55,7 @@ def export_executorch(deploy: nn.Module, path: Path, probe: np.ndarray) -> dict[
     atomic_write(path, lambda tmp: Path(tmp).write_bytes(program.buffer))
     return {"exporter": f"executorch {version}", "delegate": "XnnpackPartitioner", "batch": 1,
             "lowered_from": "Conv2d form (export.mobile.to_mobile)"}
+
 
 def write_executorch(ctx: ExportContext, opts: ExportOptions) -> dict:
     """The `executorch` format: the XNNPACK-delegated program of the 2-D graph (skipped when not installed)."""

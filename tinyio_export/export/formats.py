@@ -5,7 +5,8 @@ A row says what the file is (suffix, format, runtime, precision, batch), which g
 which other artifacts it is made from (`needs`), whether verify requires it by default, and which function writes
 it. A write function, beside its format's exporter in the format's module, takes the export's shared state
 (`context.ExportContext`) and options, writes `ctx.path(name)`, checks it (`ctx.fixed_check`), and returns its manifest
-entry's extra fields (`check`, `tolerance`, reports; `_detail` is the progress line). The file names follow the architecture: tinyio.* for TinyIO, rresnet.* for R-ResNet.
+entry's extra fields (`check`, `tolerance`, reports; `_detail` is the progress line). The file names follow the
+architecture: tinyio.* for TinyIO, rresnet.* for R-ResNet.
 """
 from __future__ import annotations
 

@@ -31,7 +31,14 @@ if TYPE_CHECKING:
     from .context import ExportContext, ExportOptions
 
 
-_UNSUPPORTED_1D = (nn.BatchNorm1d, nn.AvgPool1d, nn.AdaptiveAvgPool1d, nn.AdaptiveMaxPool1d, nn.ConvTranspose1d, TemporalPool)
+_UNSUPPORTED_1D = (
+    nn.BatchNorm1d,
+    nn.AvgPool1d,
+    nn.AdaptiveAvgPool1d,
+    nn.AdaptiveMaxPool1d,
+    nn.ConvTranspose1d,
+    TemporalPool,
+)
 
 
 def _convert(module: nn.Module) -> nn.Module:
@@ -128,7 +135,9 @@ def mobile_usability(path: Path) -> dict[str, Any]:
             analyses = {
                 "nnapi": uc.check_nnapi_partitions(shaped, True),
                 "coreml_mlprogram": uc.check_coreml_partitions(shaped, True, "coreml_supported_mlprogram_ops.md"),
-                "coreml_neuralnetwork": uc.check_coreml_partitions(shaped, True, "coreml_supported_neuralnetwork_ops.md"),
+                "coreml_neuralnetwork": uc.check_coreml_partitions(
+                    shaped, True, "coreml_supported_neuralnetwork_ops.md"
+                ),
             }
             for name, info in analyses.items():
                 info.print_analysis(logger, name)

@@ -103,7 +103,10 @@ def simplify(proto: Any, probe: np.ndarray, *, fixed_batch: int | None) -> tuple
     """
     import onnxsim
 
-    report: dict[str, Any] = {"tool": f"onnxsim {getattr(onnxsim, '__version__', '?')}", "nodes_before": len(proto.graph.node)}
+    report: dict[str, Any] = {
+        "tool": f"onnxsim {getattr(onnxsim, '__version__', '?')}",
+        "nodes_before": len(proto.graph.node),
+    }
     before = ort_session(proto.SerializeToString())
     probe = probe[:fixed_batch] if fixed_batch else probe
     reference = run_onnx(before, probe)

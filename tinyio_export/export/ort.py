@@ -25,7 +25,6 @@ if TYPE_CHECKING:
     from .context import ExportContext, ExportOptions
 
 
-
 def export_ort(onnx_path: Path, ort_path: Path, config_path: Path, *, target_platform: str = "arm") -> dict[str, Any]:
     """Convert `onnx_path`; move the .ort and its required-operators config to their final names."""
     from onnxruntime.tools.convert_onnx_models_to_ort import OptimizationStyle, convert_onnx_models_to_ort

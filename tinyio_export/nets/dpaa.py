@@ -110,11 +110,10 @@ class DPAA2d(nn.Module):
 class StreamlinedDPAA(nn.Module):
     """DPAA on [B, C, L] with the same weights, in the ops ONNX Runtime's CPU provider runs fastest.
 
-    In a batch-64 profile at stage 3's sizes (docs/performance.md, `benchmarks/bench_dpaa_ops.py`): a 1x1
-    Conv1d on [B, C, 2] loops over the batch (55 us), a Gemm on the [2B, C] rows does not (15 us); the
-    broadcast Add of [B, C, 1] and [B, 1, L] took ~220 us and the Mul of [B, C, 1] by alpha ~140 us (ORT
-    walks it in spans of one element), the same sum as a K = 2 product [alpha w_c | 1] @ [1 ; beta w_t]
-    ~60 us.
+    Why these ops (measured in docs/performance.md, `benchmarks/bench_dpaa_ops.py`): a 1x1 Conv1d on [B, C, 2]
+    loops over the batch where a Gemm on the [2B, C] rows does not, and the broadcast Add of [B, C, 1] and
+    [B, 1, L] and the Mul by alpha cost several times the same sum as a K = 2 product
+    [alpha w_c | 1] @ [1 ; beta w_t].
     """
 
     def __init__(self, dpaa: DPAA) -> None:

@@ -27,7 +27,9 @@ def conv2d_from_conv1d(conv: nn.Conv1d) -> nn.Conv2d:
 
 def maxpool2d_from_maxpool1d(pool: nn.MaxPool1d) -> nn.MaxPool2d:
     """The MaxPool2d over (1, k) that computes `pool` on [B, C, 1, L]."""
-    k, s, p, d = (v[0] if isinstance(v, tuple) else v for v in (pool.kernel_size, pool.stride, pool.padding, pool.dilation))
+    k, s, p, d = (
+        v[0] if isinstance(v, tuple) else v for v in (pool.kernel_size, pool.stride, pool.padding, pool.dilation)
+    )
     return nn.MaxPool2d((1, k), (1, s), (0, p), (1, d), ceil_mode=pool.ceil_mode)
 
 

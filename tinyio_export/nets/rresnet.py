@@ -56,8 +56,10 @@ class RResNet(nn.Module):
         groups = []
         c_in = config.base_width
         for width, size, stride in zip(config.widths, config.group_sizes, config.strides):
-            blocks = [BasicBlock1D(c_in if i == 0 else width, width, stride if i == 0 else 1, config.kernel_size, deploy)
-                      for i in range(size)]
+            blocks = [
+                BasicBlock1D(c_in if i == 0 else width, width, stride if i == 0 else 1, config.kernel_size, deploy)
+                for i in range(size)
+            ]
             groups.append(nn.Sequential(*blocks))
             c_in = width
         self.residual_groups = nn.Sequential(*groups)

@@ -21,7 +21,6 @@ def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = 10) 
     from tinyio_runtime.metrics import ate, ronin_trajectory
     from tinyio_runtime.ronin import make_windows
 
-
     prepared = []
     for seq in sequences:
         x, _, starts = make_windows(seq, window, step)

@@ -9,8 +9,11 @@ from onnxruntime.quantization import CalibrationDataReader
 from tinyio_runtime.ronin import make_windows
 
 
-def calibration_windows(sequences: Sequence[Any], window: int = 200, step: int = 10, max_windows: int = 512) -> np.ndarray:
-    """RoNIN windows of the sequences (make_windows), evenly subsampled to at most `max_windows`; float32 (M, 6, window)."""
+def calibration_windows(
+    sequences: Sequence[Any], window: int = 200, step: int = 10, max_windows: int = 512
+) -> np.ndarray:
+    """RoNIN windows of the sequences (make_windows), evenly subsampled to at most `max_windows`;
+    float32 (M, 6, window)."""
     parts = [make_windows(seq, window, step)[0] for seq in sequences]
     windows = np.concatenate(parts) if parts else np.zeros((0, 6, window), np.float32)
     if len(windows) > max_windows:

@@ -26,7 +26,6 @@ def convert_fp16(float_path: Path, out_path: Path, metadata: Mapping[str, str],
     import onnx
     from onnxruntime.transformers.float16 import convert_float_to_float16
 
-
     messages: list[str] = []
 
     class _Collect(logging.Handler):

@@ -55,7 +55,6 @@ def always_float_nodes(path: Path) -> list[str]:
     """
     import onnx
 
-
     graph = onnx.load(str(path)).graph
     raw_input = {i.name for i in graph.input} - {i.name for i in graph.initializer}
     for node in graph.node:  # topological order: views of views are found in one pass

@@ -42,7 +42,6 @@ def _int8_criterion(reference_path: Path, windows: np.ndarray, float_ate: float,
     `windows` below `INT8_SEARCH_MARGIN` x the project's int8 ceilings (verify_rules), against the fp32 file."""
     from tinyio_runtime.model import load_session, run_windows
 
-
     x = windows[np.linspace(0, len(windows) - 1, min(256, len(windows))).round().astype(int)]
     reference = np.asarray(run_windows(load_session(str(reference_path)), x), np.float64)
     ceilings = project_bounds("int8", typical_speed(reference))
@@ -69,7 +68,6 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
     `criterion.met` says whether `out_path` was written.
     """
     import onnx
-
 
     say = log or (lambda message: None)
     workdir.mkdir(parents=True, exist_ok=True)

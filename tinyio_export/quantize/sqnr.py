@@ -30,7 +30,6 @@ def per_layer_errors(float_path: Path, qdq_path: Path, windows: np.ndarray,
     import onnx
     from onnx import numpy_helper
 
-
     fmodel, qmodel = onnx.load(str(float_path)), onnx.load(str(qdq_path))
     fnodes = {n.name: n for n in fmodel.graph.node}
     finit = {i.name: i for i in fmodel.graph.initializer}

@@ -54,8 +54,6 @@ def test_blocks_give_the_same_recording(csv_file, monkeypatch):
     assert np.isnan(small.gyro[498, 0]) and not np.isnan(whole.gyro[498, 0])
 
 
-
-
 @pytest.mark.skipif(sys.platform != "linux", reason="reads /proc/self/status")
 def test_reading_memory_is_about_the_arrays_not_the_text(tmp_path):
     # 300k rows (34 MB of CSV): the whole-file reader grew RSS by 6.6x the arrays it returned, this one by 2.1x

@@ -5,10 +5,10 @@ import json
 import xml.etree.ElementTree as ET
 from typing import TYPE_CHECKING, Any
 
-from .console import table
+from ..console import table
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .verify import ArtifactResult, VerifyReport
+    from .results import ArtifactResult, VerifyReport
 
 _BUDGET_LABELS = {"params": "params", "flops": "FLOPs (thop)", "peak_memory_mb": "peak memory (MB)"}
 EDGE_NOTE = ("Edge cases (zeros, accel ±16 g, gyro ±2000 deg/s, step changes) are judged by |dv| <= tol·(1+|v_ref|), "
@@ -72,7 +72,8 @@ def _header_lines(report: "VerifyReport") -> list[str]:
     traj = inp.get("trajectory_sequences", [])
     return [
         f"checkpoint {ck['path']} (sha256 {str(ck['sha256'])[:12]}…, {ck['form']} form) vs "
-        f"{report.artifact_dir}/manifest.json (exported {m.get('created_utc', '?')}, tinyio-export {m.get('tinyio_export_version', '?')})",
+        f"{report.artifact_dir}/manifest.json (exported {m.get('created_utc', '?')}, "
+        f"tinyio-export {m.get('tinyio_export_version', '?')})",
         f"checkpoint: {report.source.message}",
         f"tensors: {inp['windows']} real windows from {inp['data']} + {len(inp.get('edge_cases', []))} edge cases; "
         f"max |dv| in m/s vs the float32 reference, 'vs fp64' vs the float64 reference",
@@ -136,7 +137,8 @@ def junit_xml(report: "VerifyReport") -> str:
                           json.dumps(summary, indent=1, default=str)))
     if report.budget is not None:
         for metric, c in report.budget.checks.items():
-            msg = f"{_budget_value(metric, c['value'])} vs limit {_budget_value(metric, c['limit'])} (ratio {c['ratio']:.3f})"
+            value, limit = _budget_value(metric, c["value"]), _budget_value(metric, c["limit"])
+            msg = f"{value} vs limit {limit} (ratio {c['ratio']:.3f})"
             cases.append(("verify.budget", metric, "passed" if c["ok"] else "failed",
                           ("over budget: " if not c["ok"] else "") + msg, 0.0, report.budget.budget_file))
     failures = sum(1 for c in cases if c[2] == "failed")

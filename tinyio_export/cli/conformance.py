@@ -1,0 +1,31 @@
+"""`tinyio-export conformance check`: an app's port of the streaming pipeline against an export's conformance kit.
+
+The comparison is the torch-free runtime's (`tinyio_runtime.conformance`), so a developer without torch runs the
+same check as `python -m tinyio_runtime.conformance check OUTPUTS --kit DIR`."""
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from tinyio_runtime import conformance as rc
+
+
+def run(args: argparse.Namespace) -> int:
+    """Compare the port's outputs with the kit; 0 conforms, 1 differs, 2 unusable input."""
+    return rc.run_check(args)
+
+
+def register(subparsers: Any) -> None:
+    """Add `conformance check` to the `tinyio-export` parser."""
+    p = subparsers.add_parser(
+        "conformance", help="check an app's port of the streaming pipeline against an export's conformance kit",
+        description="Compare what a port produced on a phone (per-window outputs for the golden windows and/or "
+                    "the trajectory of the kit's stream) with the kit. Exit 0 conforms, 1 differs (the first "
+                    "differing sample named), 2 unusable input.")
+    sub = p.add_subparsers(dest="conformance_command", metavar="ACTION", required=True)
+    check = sub.add_parser("check", help="compare a port's outputs with the kit",
+                           description="OUTPUTS: JSON {\"windows\": {precision: [[vx, vy], ...]}, \"trajectory\": "
+                                       "{precision: [[t, x, y], ...]}} or CSV (precision,window,vx,vy | t,x,y | "
+                                       "precision,t,x,y); docs/streaming-contract.md.")
+    rc.add_check_arguments(check)
+    check.set_defaults(func=run)

@@ -1,0 +1,301 @@
+"""The checks of one artifact against the checkpoint: file, contents, tensors, trajectories; and the budget."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ..artifact_contents import identity_problems, read_contents
+from ..budget import check_budget, load_budget
+from ..data.check_windows import WINDOW_STEP
+from ..evaluate import evaluate_sequences
+from ..export.formats import FORMATS, arch_named_by, operator_config_path
+from ..export.formats import slot as slot_of
+from ..nets import config_to_dict
+from ..profile import profile_model
+from ..util.errors import change_pct, first_line
+from ..util.files import file_sha256
+from ..util.runs import run_torch
+from ..verify_rules import effective_bounds, int8_error_figures, typical_speed
+from .results import BudgetResult, Check
+
+# The bounds by precision are the project's (verify_rules); a manifest can only tighten them.
+REL_FLOOR = 1e-3  # m/s: relative errors are |dv| / max(|v_ref|, REL_FLOOR), per component (as the manifest's)
+
+
+def reference_run(model: Any, x: np.ndarray, dtype: Any) -> np.ndarray:
+    """The reference model on `x` in `dtype` (float32: what is judged; float64: to tell export error from
+    float32 rounding), as float64."""
+    return run_torch(model, x, batch=256, dtype=dtype).astype(np.float64)
+
+
+def velocity_errors(y: np.ndarray, ref: np.ndarray) -> dict[str, float]:
+    d = np.abs(np.asarray(y, np.float64) - ref)
+    rel = d / np.maximum(np.abs(ref), REL_FLOOR)
+    scaled = d / (1.0 + np.abs(ref))
+    return {"max_abs": float(d.max()) if d.size else 0.0, "mean_abs": float(d.mean()) if d.size else 0.0,
+            "max_rel": float(rel.max()) if rel.size else 0.0, "max_scaled": float(scaled.max()) if scaled.size else 0.0}
+
+
+def timed(fn: Callable[[], Check]) -> Check:
+    start = time.perf_counter()
+    check = fn()
+    check.seconds = time.perf_counter() - start
+    return check
+
+
+class Recorder:
+    """A predictor wrapper that keeps what it returned (to compare per-window velocities afterwards)."""
+
+    def __init__(self, predict: Callable[[np.ndarray], np.ndarray]) -> None:
+        self.predict, self.outputs = predict, []
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        y = np.asarray(self.predict(x), dtype=np.float64)
+        self.outputs.append(y)
+        return y
+
+    def all(self) -> np.ndarray:
+        return np.concatenate(self.outputs) if self.outputs else np.zeros((0, 2))
+
+
+def source_check(ckpt: Any, manifest: Mapping[str, Any]) -> Check:
+    src = manifest["source_checkpoint"]
+    problems = []
+    if src.get("sha256") != ckpt.sha256:
+        problems.append(f"artifacts were exported from another checkpoint (checkpoint sha256 {ckpt.sha256[:12]}…, "
+                        f"manifest source_checkpoint.sha256 {str(src.get('sha256'))[:12]}…, {src.get('path')})")
+    ours = config_to_dict(ckpt.config)
+    theirs = src.get("config")
+    if isinstance(theirs, dict):
+        diff = sorted(k for k in set(ours) | set(theirs) if _norm(ours.get(k)) != _norm(theirs.get(k)))
+        if diff:
+            shown = ", ".join(f"{k}: {ours.get(k)!r} here vs {theirs.get(k)!r} exported" for k in diff[:6])
+            problems.append(f"checkpoint of another config ({shown})")
+    details = {"checkpoint_sha256": ckpt.sha256, "manifest_sha256": src.get("sha256"), "manifest_path": src.get("path")}
+    if problems:
+        return Check("checkpoint", "failed", "; ".join(problems), details)
+    return Check("checkpoint", "passed", f"sha256 and config match the manifest ({ckpt.sha256[:12]}…)", details)
+
+
+def _norm(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
+def file_check(entry: Mapping[str, Any], directory: Path) -> Check:
+    path = directory / entry["path"]
+    if not path.is_file():
+        return Check("file", "failed", f"artifact file missing: {path}", {"path": str(path)})
+    sha = file_sha256(path)
+    size = path.stat().st_size
+    details = {"path": str(path), "sha256": sha, "manifest_sha256": entry["sha256"], "size_bytes": size,
+               "manifest_size_bytes": entry.get("size_bytes")}
+    if sha != entry["sha256"]:
+        return Check(
+            "file",
+            "failed",
+            f"file changed after export: sha256 {sha[:12]}… != manifest {entry['sha256'][:12]}… "
+            f"({path.name}, {size:,} bytes)",
+            details,
+        )
+    return Check("file", "passed", f"sha256 matches the manifest ({sha[:12]}…)", details)
+
+
+def _bounds(entry: Mapping[str, Any], speed: float | None = None) -> tuple[dict[str, float], list[str]]:
+    """The project's bounds for the entry's precision, tightened (never loosened) by its manifest tolerance."""
+
+    return effective_bounds(entry["precision"], entry.get("tolerance"), speed)
+
+
+def tensor_check(entry: Mapping[str, Any], runner: Callable, x_real: np.ndarray, x_edge: np.ndarray,
+                  edge_names: list[str], ref: Mapping[str, np.ndarray]) -> Check:
+    precision = entry["precision"]
+    speed = typical_speed(ref["real32"])
+    bounds, notes = _bounds(entry, speed)
+    tol = bounds["max_abs"]
+    y_real = np.asarray(runner(x_real), np.float64)
+    y_edge = np.asarray(runner(x_edge), np.float64) if len(x_edge) else np.zeros((0, 2))
+    problems = []
+    for label, y, want in (("real", y_real, len(x_real)), ("edge", y_edge, len(x_edge))):
+        if y.shape != (want, 2):
+            return Check("tensors", "failed", f"output shape {y.shape} on the {label} windows, expected ({want}, 2)")
+    bad = [i for i in range(len(x_real)) if not np.isfinite(y_real[i]).all()]
+    bad_edge = [edge_names[i] for i in range(len(x_edge)) if not np.isfinite(y_edge[i]).all()]
+    if bad or bad_edge:
+        problems.append("non-finite output on " + ", ".join(
+            ([f"{len(bad)} real windows"] if bad else []) + [f"edge case {n!r}" for n in bad_edge]))
+    real32 = velocity_errors(y_real, ref["real32"])
+    real64 = velocity_errors(y_real, ref["real64"])
+    edge32 = velocity_errors(y_edge, ref["edge32"])
+    edge64 = velocity_errors(y_edge, ref["edge64"])
+    per_edge = []
+    for i, name in enumerate(edge_names):
+        e = velocity_errors(y_edge[i:i + 1], ref["edge32"][i:i + 1])
+        per_edge.append(
+            {
+                "case": name,
+                "reference": ref["edge32"][i].round(6).tolist(),
+                "output": y_edge[i].round(6).tolist(),
+                "max_abs": e["max_abs"],
+                "max_scaled": e["max_scaled"],
+            }
+        )
+    figures = int8_error_figures(y_real, ref["real32"]) if precision == "int8" else {}
+    if np.isfinite(y_real).all():
+        for key, label in (("p50_abs", "median"), ("p90_abs", "90th percentile")):
+            if key in figures and figures[key] > bounds[key]:
+                problems.append(f"{label} per-window |dv| {figures[key]:.3g} m/s > {bounds[key]:.3g} ({precision}; "
+                                f"typical speed {speed:.3g} m/s)")
+    if np.isfinite(y_real).all() and real32["max_abs"] > tol:
+        worst = int(np.argmax(np.abs(y_real - ref["real32"]).max(axis=1)))
+        problems.append(f"max |dv| {real32['max_abs']:.3g} m/s > tolerance {tol:g} ({precision}) on real windows "
+                        f"(worst window #{worst}: {y_real[worst].round(5).tolist()} vs reference "
+                        f"{ref['real32'][worst].round(5).tolist()}; vs float64 reference {real64['max_abs']:.3g})")
+    judge_edges = precision in ("fp32", "fp16")
+    if judge_edges and not bad_edge and edge32["max_scaled"] > tol:
+        worst = max(per_edge, key=lambda e: e["max_scaled"])
+        problems.append(f"edge case {worst['case']!r}: |dv| {worst['max_abs']:.3g} m/s > {tol:g}*(1+|v_ref|) "
+                        f"(output {worst['output']} vs reference {worst['reference']})")
+    details = {
+        "precision": precision,
+        "tolerance_max_abs": tol,
+        "bounds": bounds,
+        "int8_error": figures,
+        "typical_speed": speed,
+        "warnings": notes,
+        "edge_rule": (
+            "|dv| <= tol*(1+|v_ref|)" if judge_edges else "reported only (int8 clips out-of-calibration inputs)"
+        ),
+        "real_vs_fp32": real32,
+        "real_vs_fp64": real64,
+        "edge_vs_fp32": edge32,
+        "edge_vs_fp64": edge64,
+        "edge_cases": per_edge,
+        "windows": int(len(x_real)),
+        "edge_windows": int(len(x_edge)),
+    }
+    warn = f" [warning: {'; '.join(notes)}]" if notes else ""
+    if problems:
+        return Check("tensors", "failed", "; ".join(problems) + warn, details)
+    if figures:
+        edge_note = (f", median {figures['p50_abs']:.3g} <= {bounds['p50_abs']:.3g}, p90 {figures['p90_abs']:.3g} <= "
+                     f"{bounds['p90_abs']:.3g}, edge cases max |dv| {edge32['max_abs']:.3g} (reported only)")
+        return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:.3g} m/s{edge_note}{warn}",
+                     details)
+    edge_note = (f", edge cases {edge32['max_scaled']:.2g} scaled" if judge_edges
+                 else f", edge cases max |dv| {edge32['max_abs']:.3g} (reported only)")
+    return Check("tensors", "passed", f"max |dv| {real32['max_abs']:.3g} <= {tol:g} m/s (vs float64 "
+                                      f"{real64['max_abs']:.3g}){edge_note}{warn}", details)
+
+
+def trajectory_check(entry: Mapping[str, Any], runner: Callable, sequences: Sequence[Any], ref: Mapping[str, Any],
+                      window: int) -> Check:
+    if not sequences:
+        return Check("trajectories", "skipped", "no sequence longer than a window")
+    recorder = Recorder(runner)
+    result = evaluate_sequences(recorder, sequences, window, WINDOW_STEP)
+    bounds, notes = _bounds(entry)
+    bound = bounds["ate_change_pct"]
+    ref_mean = ref["mean"]
+    change = {k: change_pct(result["mean"][k], ref_mean[k]) for k in ("ate", "rte", "pde")}
+    per_seq = []
+    for mine, theirs in zip(result["sequences"], ref["sequences"]):
+        per_seq.append({"sequence": mine["sequence"], "frames": mine["frames"],
+                        **{k: mine[k] for k in ("ate", "rte", "pde")},
+                        **{f"ref_{k}": theirs[k] for k in ("ate", "rte", "pde")},
+                        "ate_change_pct": change_pct(mine["ate"], theirs["ate"])})
+    velocity = (
+        velocity_errors(recorder.all(), ref["velocities"]) if len(recorder.all()) == len(ref["velocities"]) else {}
+    )
+    details = {
+        "mean": result["mean"],
+        "reference_mean": ref_mean,
+        "change_pct": change,
+        "ate_change_pct": change["ate"],
+        "bound_pct": bound,
+        "rule": "either way",
+        "sequences": per_seq,
+        "warnings": notes,
+        "velocity_vs_fp32": velocity,
+        "windows": int(len(recorder.all())),
+    }
+    ate_change = change["ate"]
+    warn = f" [warning: {'; '.join(notes)}]" if notes else ""
+    if not np.isfinite(ate_change) or abs(ate_change) > bound:
+        return Check("trajectories", "failed",
+                     f"mean ATE {result['mean']['ate']:.4f} m vs reference {ref_mean['ate']:.4f} m: change "
+                     f"{ate_change:+.3f} % beyond ±{bound:g} % ({entry['precision']}){warn}", details)
+    return Check(
+        "trajectories",
+        "passed",
+        f"ATE {result['mean']['ate']:.4f} m, change {round(ate_change, 3) + 0.0:+.3f} % (bound ±{bound:g} %){warn}",
+        details,
+    )
+
+
+def budget_check(ckpt: Any, budget: Any) -> BudgetResult:
+    deploy = ckpt.deploy_model()
+    profile = profile_model(deploy).as_dict()
+    b = load_budget(budget, arch=ckpt.config.arch)
+    return BudgetResult(arch=ckpt.config.arch, budget_file=str(b.path), deploy_profile=profile,
+                        checks=check_budget(profile, b))
+
+
+def contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any]) -> Check:
+    """Precision, input shape and graph form read from the file, against its manifest entry and its slot.
+
+    The slot is the exporter's for the manifest's architecture (`source_checkpoint.arch`, else the
+    checkpoint's), file name included: `rresnet.*` in a TinyIO manifest, or `tinyio.*` in an R-ResNet one, fails.
+    """
+
+    path = directory / entry["path"]
+    if not path.is_file():
+        return Check("contents", "skipped", "not read: artifact file missing")
+    arch = manifest["source_checkpoint"].get("arch") or config.arch
+    slot, problems = _slot_problems(entry, arch)
+    try:
+        facts = read_contents(path, entry["runtime"])
+    except Exception as exc:  # not the format it claims to be
+        return Check("contents", "failed", f"cannot read {path.name} as {entry['format']}: {first_line(exc)}")
+    problems += identity_problems(entry, slot, facts, config, manifest["source_checkpoint"].get("sha256"))
+    details = {k: v for k, v in facts.items() if k != "metadata"}
+    if problems:
+        return Check("contents", "failed", f"{path.name}: " + "; ".join(problems), details)
+    if not facts.get("read"):
+        return Check("contents", "skipped", facts.get("reason", "not read"), details)
+    shape = f"batch {facts.get('batch', '?')}, window {facts.get('window', '?')}"
+    return Check("contents", "passed", f"{facts['precision']}, {shape} as the slot and the manifest say", details)
+
+
+def _slot_problems(entry: Mapping[str, Any], arch: str) -> tuple[dict[str, Any] | None, list[str]]:
+    """The exporter's slot for `entry` in an `arch` export, and how the entry differs from it (one line each)."""
+
+    if entry["name"] not in FORMATS:
+        return None, [f"{entry['name']!r} is not a slot of the exporter ({', '.join(FORMATS)})"]
+    try:
+        slot = slot_of(entry["name"], arch)
+    except ValueError as exc:  # an architecture the exporter has no file names for
+        return None, [f"manifest source_checkpoint.arch: {exc}"]
+    problems = []
+    named_for = arch_named_by(entry["path"])
+    if entry["path"] != slot["path"] and named_for not in (None, arch):
+        problems.append(f"named for {named_for}, but the manifest's architecture is {arch} "
+                        f"(its {entry['name']} file is {slot['path']})")
+    differ = [k for k in ("path", "format", "runtime", "precision", "batch") if entry.get(k) != slot[k]
+              and not (k == "path" and problems)]
+    if differ:
+        problems.append("the manifest entry differs from the slot's " + ", ".join(
+            f"{k} ({entry.get(k)!r} vs {slot[k]!r})" for k in differ))
+    config_name = entry.get("required_operators_config")
+    if entry["name"] == "ort" and config_name is not None and config_name != operator_config_path(arch):
+        problems.append(f"its operator config {config_name} is not the {arch} export's {operator_config_path(arch)}")
+    return slot, problems
+
+
+def guarded(name: str, fn: Callable[[], Check]) -> Check:
+    try:
+        return fn()
+    except Exception as exc:  # the runtime raised on our inputs: that is a failed check, not a crash
+        return Check(name, "failed", f"runtime error: {first_line(exc)}")

@@ -1,0 +1,204 @@
+"""The verify job: one checkpoint and one export folder through every check (see the package docstring)."""
+from __future__ import annotations
+
+import copy
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+from ..checkpoint import Checkpoint, load_checkpoint
+from ..console import step
+from ..data.bundled import bundled_sequences_dir
+from ..data.check_windows import WINDOW_STEP, NoUsableWindows, crop_sequences, edge_case_windows, select_windows
+from ..evaluate import evaluate_sequences, torch_predictor
+from ..util.errors import first_line
+from ..util.runners import load_runner
+from .checks import (
+    Recorder,
+    budget_check,
+    contents_check,
+    file_check,
+    guarded,
+    reference_run,
+    source_check,
+    tensor_check,
+    timed,
+    trajectory_check,
+    velocity_errors,
+)
+from .manifest import (
+    VerifyInputError,
+    folder_result,
+    read_manifest,
+    required_formats,
+    required_results,
+    unexported_result,
+)
+from .results import ArtifactResult, Check, VerifyReport
+
+
+def load_check_sequences(data: Any) -> tuple[list[Any], str]:
+    from tinyio_runtime.ronin import SequenceFormatError, load_sequences
+
+    if data is None:
+
+        data = bundled_sequences_dir("heldout")
+    if isinstance(data, (str, os.PathLike)):
+        try:
+            return load_sequences(data), str(data)
+        except (SequenceFormatError, FileNotFoundError) as exc:
+            raise VerifyInputError(str(exc)) from None
+    seqs = list(data)
+    if not seqs:
+        raise VerifyInputError("no sequences given")
+    return seqs, f"{len(seqs)} sequences given in memory"
+
+
+def verify(
+    ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any = None, budget: Any = None,
+    windows: int = 256, seed: int = 0, trajectory_seconds: float = 180.0, names: Iterable[str] | None = None,
+    threads: int | None = 1, progress: bool = False, require: Iterable[str] | str | None = None,
+) -> VerifyReport:
+    """Check every artifact of `artifact_dir` (its manifest.json) against the checkpoint `ckpt`.
+
+    `ckpt`: a checkpoint path or a loaded `Checkpoint`. `data`: a folder of RoNIN-layout sequences or a
+    list of loaded sequences (default: the bundled synthetic held-out split). `budget`: a budget TOML
+    (default: models/<arch>/budget.toml), or False to skip the budget check. `windows`: real windows in
+    the tensor check; `trajectory_seconds`: data per artifact for the trajectory check; `names`: only these
+    artifacts; `threads`: torch threads meanwhile (1, the fastest on a shared CPU; None leaves torch's
+    setting; ONNX Runtime sessions use one thread); `require`: formats the manifest must hold (names or a
+    comma list; default `names` if given, else DEFAULT_REQUIRED: every format the exporter always writes).
+    Raises CheckpointError / BudgetError /
+    VerifyInputError for unusable input; check failures are in the report (`.passed`, `.failures()`).
+    """
+    import torch
+
+    names = list(names) if names is not None else None  # read twice below: a generator would be used up
+    previous_threads = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(int(threads))
+    try:
+        return _verify(ckpt, artifact_dir, data=data, budget=budget, windows=windows, seed=seed,
+                       trajectory_seconds=trajectory_seconds, names=names, progress=progress,
+                       require=required_formats(require, names))
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: Any, windows: int, seed: int,
+            trajectory_seconds: float, names: Iterable[str] | None, progress: bool,
+            require: list[str]) -> VerifyReport:
+    import torch
+
+    start = time.perf_counter()
+    quiet = not progress
+    directory = Path(artifact_dir)
+    manifest = read_manifest(directory)
+    if not isinstance(ckpt, Checkpoint):
+        ckpt = load_checkpoint(ckpt)
+    model = ckpt.model.eval()
+    config = model.config
+    window = int(config.window)
+    source = source_check(ckpt, manifest)
+
+    with step("reading data and picking inputs", quiet) as note:
+        sequences, data_label = load_check_sequences(data)
+        try:
+            x_real, inputs = select_windows(sequences, window, windows, seed)
+        except NoUsableWindows as exc:
+            raise VerifyInputError(str(exc)) from None
+        edge_names, x_edge = edge_case_windows(window, config.in_channels)
+        traj_seqs = crop_sequences(sequences, trajectory_seconds, window)
+        inputs.update({"data": data_label, "edge_cases": edge_names,
+                       "trajectory_sequences": [{"sequence": s.name, "frames": int(s.n_frames),
+                                                 "seconds": round(float(s.duration), 2)} for s in traj_seqs],
+                       "trajectory_seconds": round(sum(float(s.duration) for s in traj_seqs), 2)})
+        note["detail"] = (
+            f"{len(x_real)} windows + {len(x_edge)} edge cases, {inputs['trajectory_seconds']:.0f} s of trajectories"
+        )
+
+    with step("reference (checkpoint model, float32 and float64)", quiet) as note:
+        model64 = copy.deepcopy(model).double().eval()
+        ref = {
+            "real32": reference_run(model, x_real, torch.float32),
+            "real64": reference_run(model64, x_real, torch.float64),
+            "edge32": reference_run(model, x_edge, torch.float32),
+            "edge64": reference_run(model64, x_edge, torch.float64),
+        }
+        del model64
+
+        recorder = Recorder(torch_predictor(model))
+        ref_traj = (
+            evaluate_sequences(recorder, traj_seqs, window, WINDOW_STEP) if traj_seqs else {"mean": {}, "sequences": []}
+        )
+        ref_traj["velocities"] = recorder.all()
+        reference = {
+            "model": f"{ckpt.form}-form checkpoint model, eval mode, torch {torch.__version__}",
+            "fp32_vs_fp64_real": velocity_errors(ref["real32"], ref["real64"]),
+            "fp32_vs_fp64_edge": velocity_errors(ref["edge32"], ref["edge64"]),
+            "trajectory": {"mean": ref_traj["mean"], "sequences": ref_traj["sequences"]},
+        }
+        note["detail"] = f"float32 vs float64 max |dv| {reference['fp32_vs_fp64_real']['max_abs']:.2g} m/s"
+
+    wanted = set(names) if names is not None else None
+    results: list[ArtifactResult] = []
+    for entry in manifest["artifacts"]:
+        if wanted is not None and entry["name"] not in wanted:
+            continue
+        with step(f"{entry['name']} ({entry['format']}, {entry['precision']}, {entry['runtime']})", quiet) as note:
+            res = ArtifactResult(name=entry["name"], format=entry["format"], precision=entry["precision"],
+                                 runtime=entry["runtime"], path=entry["path"], size_bytes=entry.get("size_bytes"))
+            res.checks.append(timed(lambda: file_check(entry, directory)))
+            file_result = res.checks[-1]
+            if file_result.details.get("size_bytes") is not None:
+                res.size_bytes = file_result.details["size_bytes"]
+            res.checks.append(timed(lambda: contents_check(entry, directory, config, manifest)))
+            runner = None
+            if (directory / entry["path"]).is_file():
+                try:
+                    runner = load_runner(entry, directory)
+                except Exception as exc:  # a corrupt file, a runtime that cannot load it
+                    res.checks.append(
+                        Check("tensors", "failed", f"cannot load in {entry['runtime']}: {first_line(exc)}")
+                    )
+            else:
+                res.checks.append(Check("tensors", "skipped", "not run: artifact file missing"))
+            if runner is not None:
+                res.checks.append(timed(lambda: guarded("tensors", lambda: tensor_check(
+                    entry, runner, x_real, x_edge, edge_names, ref))))
+                res.checks.append(timed(lambda: guarded("trajectories", lambda: trajectory_check(
+                    entry, runner, traj_seqs, ref_traj, window))))
+            else:
+                res.checks.append(Check("trajectories", "skipped", "not run: artifact could not be loaded"))
+            note["detail"] = (
+                "ok" if res.passed else "FAILED: " + "; ".join(c.name for c in res.checks if c.status == "failed")
+            )
+        results.append(res)
+
+    for item in manifest.get("failed", []) or []:
+        if wanted is None or item.get("name") in wanted:
+            results.append(unexported_result(item, "failed", f"export failed: {item.get('error', '?')}"))
+    for item in manifest.get("skipped", []) or []:
+        if wanted is None or item.get("name") in wanted:
+            status, why = ("failed", "required format not exported") if item.get("name") in require else (
+                "skipped", "not exported")
+            results.append(unexported_result(item, status, f"{why}: {item.get('reason', '?')}"))
+
+    results += required_results(manifest, require)
+    if wanted is None:
+        results.append(folder_result(manifest, directory))
+
+    budget_result = None
+    if budget is not False:
+        with step("budget (deploy model)", quiet):
+            budget_result = budget_check(ckpt, budget)
+
+    return VerifyReport(
+        checkpoint={"path": str(ckpt.path), "sha256": ckpt.sha256, "form": ckpt.form, "arch": config.arch},
+        artifact_dir=str(directory),
+        manifest={k: manifest.get(k) for k in ("schema", "tinyio_export_version", "created_utc", "torch", "onnxruntime",
+                                               "reference_inputs")},
+        source=source, reference=reference, inputs=inputs, artifacts=results, budget=budget_result,
+        seconds=time.perf_counter() - start,
+    )

@@ -1,0 +1,159 @@
+"""Reading and judging an export folder's manifest: its schema, its files, the formats it must hold."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+from ..export.formats import DEFAULT_REQUIRED, parse_formats
+from ..util.files import file_sha256
+from ..verify_rules import PRECISIONS, tolerance_problems
+from .results import ArtifactResult, Check
+
+MANIFEST_NAME = "manifest.json"
+
+
+class VerifyInputError(Exception):
+    """Input that cannot be verified at all (missing/invalid manifest, no data): exit code 2."""
+
+
+def read_manifest(artifact_dir: str | os.PathLike) -> dict[str, Any]:
+    """The manifest of an export folder, validated (VerifyInputError naming the problem)."""
+    directory = Path(artifact_dir)
+    if not directory.is_dir():
+        raise VerifyInputError(f"{directory}: no such artifact directory")
+    path = directory / MANIFEST_NAME
+    if not path.is_file():
+        raise VerifyInputError(f"{path}: no manifest (is {directory} the output folder of `tinyio-export export`?)")
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise VerifyInputError(f"{path}: not valid JSON ({exc})") from None
+    problems = _manifest_problems(manifest, directory)
+    if not problems:
+        problems = _files_problems(manifest, directory)
+    if problems:
+        raise VerifyInputError(f"{path}: invalid manifest: {'; '.join(problems)}")
+    return manifest
+
+
+def _files_problems(m: Mapping[str, Any], directory: Path) -> list[str]:
+    """The manifest's `files` (every other file the export wrote, hashed): a list of {path, sha256} inside."""
+    files = m.get("files", [])
+    if not isinstance(files, list):
+        return ["files is not a list"]
+    root, problems = directory.resolve(), []
+    for i, item in enumerate(files):
+        if not isinstance(item, dict) or not all(isinstance(item.get(k), str) and item[k] for k in ("path", "sha256")):
+            problems.append(f"files[{i}] is not an object with path and sha256")
+        elif root not in (root / item["path"]).resolve().parents:
+            problems.append(f"files[{i}]: path {item['path']!r} leaves the artifact directory")
+    return problems
+
+
+def _manifest_problems(m: Any, directory: Path) -> list[str]:
+    if not isinstance(m, dict):
+        return ["not a JSON object"]
+    problems = []
+    if m.get("schema") != 1:
+        problems.append(f"schema is {m.get('schema')!r}, expected 1")
+    src = m.get("source_checkpoint")
+    if not isinstance(src, dict) or not isinstance(src.get("sha256"), str):
+        problems.append("source_checkpoint.sha256 missing")
+    arts = m.get("artifacts")
+    if not isinstance(arts, list):
+        return problems + ["artifacts is not a list"]
+    root = directory.resolve()
+    for i, a in enumerate(arts):
+        label = f"artifacts[{i}]"
+        if not isinstance(a, dict):
+            problems.append(f"{label} is not an object")
+            continue
+        label = f"artifact {a.get('name', i)!r}"
+        for key in ("name", "format", "path", "runtime", "precision", "sha256"):
+            if not isinstance(a.get(key), str) or not a.get(key):
+                problems.append(f"{label}: {key} missing")
+        if a.get("precision") not in (None, *PRECISIONS) and isinstance(a.get("precision"), str):
+            problems.append(f"{label}: unknown precision {a['precision']!r}")
+        if isinstance(a.get("path"), str) and root not in (root / a["path"]).resolve().parents:
+            problems.append(f"{label}: path {a['path']!r} leaves the artifact directory")
+        problems += [f"{label}: {p}" for p in tolerance_problems(a.get("tolerance"))]
+    for key in ("skipped", "failed"):
+        if not isinstance(m.get(key, []), list):
+            problems.append(f"{key} is not a list")
+    return problems
+
+
+# an unexpected file with one of these suffixes is a model (or builds a runtime) that no check has seen: a failure
+MODEL_SUFFIXES = (".onnx", ".ort", ".pt", ".pth", ".ptl", ".pte", ".tflite", ".mlmodel", ".config")
+
+
+def unexported_result(item: Mapping[str, Any], status: str, message: str) -> ArtifactResult:
+    """The result of a format the manifest lists as failed or skipped: no file to check, one `export` check."""
+    return ArtifactResult(name=str(item.get("name")), format=str(item.get("format", "-")), precision="-", runtime="-",
+                          path="-", size_bytes=None, checks=[Check("export", status, message)])
+
+
+def required_formats(require: Iterable[str] | str | None, names: Iterable[str] | None = None) -> list[str]:
+    """The formats a manifest must hold: `require` (names, a comma list, 'all', or 'none'), else `names`, else
+    DEFAULT_REQUIRED. VerifyInputError for an unknown name."""
+
+    if require is None:
+        return list(names) if names is not None else list(DEFAULT_REQUIRED)
+    if isinstance(require, str) and require.strip().lower() == "none":
+        return []
+    try:
+        return parse_formats(require)
+    except ValueError as exc:
+        raise VerifyInputError(f"--require: {exc}") from None
+
+
+def required_results(manifest: Mapping[str, Any], require: Sequence[str]) -> list[ArtifactResult]:
+    """A failed `export` check for every required format the manifest lacks, and one for an empty manifest."""
+    listed = {a["name"] for a in manifest["artifacts"]}
+    failed = {str(f.get("name")) for f in manifest.get("failed", []) or [] if isinstance(f, Mapping)}
+    skipped = {str(s.get("name")) for s in manifest.get("skipped", []) or [] if isinstance(s, Mapping)}
+    out = []
+    if not manifest["artifacts"]:
+        out.append(("manifest", "the manifest lists no artifacts: nothing was verified"))
+    for name in require:
+        if name not in listed and name not in failed and name not in skipped:
+            out.append((name, f"required format {name} is not in the manifest (deleted, or not exported; "
+                              "--require names the formats this folder must hold)"))
+    return [ArtifactResult(name=name, format="-", precision="-", runtime="-", path="-", size_bytes=None,
+                           checks=[Check("export", "failed", message)]) for name, message in out]
+
+
+def folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResult:
+    """Every file in the folder is the manifest, an artifact, or one of its hashed `files`; others are named."""
+
+    known = {MANIFEST_NAME} | {a["path"] for a in manifest["artifacts"]}
+    problems, warnings, checked = [], [], []
+    for item in manifest.get("files", []) or []:
+        known.add(item["path"])
+        path = directory / item["path"]
+        if not path.is_file():
+            problems.append(f"{item['path']} is missing")
+        elif file_sha256(path) != item["sha256"]:
+            problems.append(f"{item['path']} changed after export (sha256 {file_sha256(path)[:12]}… != manifest "
+                            f"{item['sha256'][:12]}…)")
+        else:
+            checked.append(item["path"])
+    unexpected = sorted(p.relative_to(directory).as_posix() for p in directory.rglob("*")
+                        if (p.is_file() or p.is_symlink()) and p.relative_to(directory).as_posix() not in known)
+    models = [u for u in unexpected if Path(u).suffix.lower() in MODEL_SUFFIXES]
+    others = [u for u in unexpected if u not in models]
+    if models:
+        problems.append(f"unexpected model file(s) the manifest does not hash: {', '.join(models[:8])}")
+    if others:
+        warnings.append(f"unexpected file(s), not verified: {', '.join(others[:8])}"
+                        + (f" … ({len(others)} in all)" if len(others) > 8 else ""))
+    details = {"hashed": checked, "unexpected": unexpected, "unexpected_models": models, "warnings": warnings}
+    if problems:
+        check = Check("files", "failed", "; ".join(problems + warnings), details)
+    else:
+        check = Check("files", "passed", f"{len(known)} file(s) accounted for"
+                      + (f"; warning: {warnings[0]}" if warnings else ""), details)
+    return ArtifactResult(name="folder", format="-", precision="-", runtime="-", path=".", size_bytes=None,
+                          checks=[check])
