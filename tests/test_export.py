@@ -23,11 +23,12 @@ from tinyio_export.cli import main
 from tinyio_export.export import ExportInputError, exit_code, export_artifacts, load_runner
 from tinyio_export.export.formats import FORMATS as ARTIFACTS  # every format the exporter writes
 from tinyio_export.export.formats import artifact_path, slot
-from tinyio_export.export.manifest import load_reference, read_manifest
+from tinyio_export.export.manifest import load_reference
 from tinyio_export.export.torchscript import read_extra_metadata
 from tinyio_export.nets import config_to_dict
 from tinyio_export.onnx_file import METADATA_KEYS
 from tinyio_export.util import runners as runners_mod
+from tinyio_export.verify import read_manifest
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)

@@ -13,7 +13,18 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from tinyio_runtime.metrics import ronin_trajectory, trajectory_metrics
-from tinyio_runtime.ronin import RoninSequence, make_windows
+from tinyio_runtime.model import META_RATE, ModelMetadataError, load_session, read_model_info, run_windows
+from tinyio_runtime.ronin import (
+    DATA_FILE,
+    INFO_FILE,
+    RoninSequence,
+    SequenceFormatError,
+    conform_rate,
+    list_sequences,
+    load_sequence,
+    make_windows,
+    window_starts,
+)
 from tinyio_runtime.timebase import DEFAULT_RATE_HZ
 
 from .checkpoint import load_checkpoint
@@ -43,7 +54,6 @@ def onnx_predictor(path: str | os.PathLike, threads: int = 1, step: int = 10) ->
     axis at 200 Hz). A file ONNX Runtime cannot load, or a model without TinyIO's contract
     (``[batch, 6, window] -> [batch, 2]``), raises EvaluateInputError.
     """
-    from tinyio_runtime.model import META_RATE, ModelMetadataError, load_session, read_model_info, run_windows
 
     try:
         session = load_session(str(path), threads=threads)
@@ -108,15 +118,6 @@ def load_evaluation_sequences(root: str | os.PathLike, window: int, step: int,
     two windows at the model's rate, a folder with info.json but no data.hdf5. A missing `root` raises
     EvaluateInputError.
     """
-    from tinyio_runtime.ronin import (
-        DATA_FILE,
-        INFO_FILE,
-        SequenceFormatError,
-        conform_rate,
-        list_sequences,
-        load_sequence,
-        window_starts,
-    )
 
     try:
         paths = list_sequences(root)

@@ -103,7 +103,6 @@ def evaluate_recordings(predict: Predictor, paths: Sequence[Path], window: int, 
 
 def format_recordings_report(result: dict[str, Any]) -> str:
     """The per-walk tables (waypoints, dense) with their medians, then skipped and unscored walks."""
-
     lines = []
     wp = [r for r in result["walks"] if r["metrics"] is not None and r["gt_kind"] == "waypoints"]
     if wp:

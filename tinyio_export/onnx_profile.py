@@ -411,7 +411,6 @@ def ort_memory(path: str | os.PathLike, runs: int = 20, timeout: float = 120.0) 
 def onnx_profile_report(path: str | os.PathLike, *, budget_path: str | os.PathLike | None = None,
                         memory: bool = True, runs: int = 20) -> dict[str, Any]:
     """profile_file + ort_memory + the budget check (graph figures against the budget; ORT memory beside it)."""
-
     report = profile_file(path)
     arch = report.get("metadata", {}).get("tinyio.arch", "tinyio")
     report["arch"] = arch

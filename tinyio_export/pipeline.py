@@ -11,15 +11,20 @@ import os
 import platform
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
+
+from tinyio_runtime import DeadReckoner
+from tinyio_runtime.io import read_recording
+from tinyio_runtime.replay import replay
+from tinyio_runtime.ronin import list_sequences, load_sequences
 
 from .budget import load_budget
 from .checkpoint import load_checkpoint
 from .console import step
 from .data.bundled import bundled_sequences_dir
-from .data.check_windows import crop_sequences
+from .data.check_windows import WINDOW_STEP, crop_sequences
 from .evaluate import predict_trajectory, torch_predictor
 from .export import export_artifacts
 from .nets import RResNet
@@ -27,6 +32,7 @@ from .profile import profile_model
 from .quantize import default_ate_fn
 from .report import plot_cdf, plot_int8_layers, plot_trajectory, write_report
 from .util.runners import load_runner
+from .util.timing import interleaved_times
 from .verify import verify
 from .writes import guarded_output
 
@@ -65,22 +71,9 @@ def median_latency_ms(run, x: np.ndarray, runs: int = 30, warmup: int = 3) -> fl
 
 def interleaved_latency_ms(runners: dict[str, Any], x: np.ndarray, rounds: int = 5, runs: int = 10,
                            warmup: int = 10) -> dict[str, float]:
-    """Median latency (ms) of each runner, measured in interleaved rounds.
-
-    On a shared 2-core machine the load changes during a measurement (the first model timed after
-    the export and verify steps read up to 3 x slower than the same file timed later), so every
-    runner is timed a little in each round and sees the same conditions.
-    """
-    for run in runners.values():
-        for _ in range(warmup):
-            run(x)
-    samples: dict[str, list[float]] = {name: [] for name in runners}
-    for _ in range(rounds):
-        for name, run in runners.items():
-            for _ in range(runs):
-                start = time.perf_counter()
-                run(x)
-                samples[name].append(time.perf_counter() - start)
+    """Median latency (ms) of each runner on `x`, measured in interleaved rounds (`util.timing`)."""
+    calls = {name: (lambda run=run: run(x)) for name, run in runners.items()}
+    samples = interleaved_times(calls, rounds=rounds, runs_per_round=runs, warmup=warmup)
     return {name: 1e3 * float(np.median(t)) for name, t in samples.items()}
 
 
@@ -96,9 +89,6 @@ def _crop_recording(rec: Any, seconds: float) -> Any:
 def replay_artifacts(artifact_dir: Path, entries: Sequence[dict], sequence_dirs: Sequence[Path],
                      seconds: float) -> dict[str, dict[str, Any]]:
     """Stream the first `seconds` of each sequence through tinyio_runtime's DeadReckoner, per ONNX Runtime artifact."""
-    from tinyio_runtime import DeadReckoner
-    from tinyio_runtime.io import read_recording
-    from tinyio_runtime.replay import replay
 
     recordings = [_crop_recording(read_recording(d), seconds) for d in sequence_dirs]
     out = {}
@@ -188,8 +178,6 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
         note["detail"] = f"{deploy_profile['params']:,} params, {deploy_profile['flops'] / 1e6:.2f} M FLOPs"
     done(note, "fuse and fold")
 
-    from tinyio_runtime.ronin import list_sequences, load_sequences
-
     heldout = Path(data) if data else bundled_sequences_dir("heldout")
     # Every held-out sequence, each cut to its first `check_seconds`: the CDFs need them all.
     check_sequences = [crop for seq in load_sequences(heldout)
@@ -197,7 +185,7 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     with step("export every format (int8 calibrated and quantized inside)") as note:
         manifest = export_artifacts(ckpt, out, formats=formats, calib_dir=calib, heldout_dir=heldout, force=True,
                                     latency_runs=100,
-                                    ate_fn=default_ate_fn(check_sequences, ckpt.config.window, 10))
+                                    ate_fn=default_ate_fn(check_sequences, ckpt.config.window, WINDOW_STEP))
         note["detail"] = f"{len(manifest['artifacts'])} artifacts, {len(manifest.get('failed', []))} failed"
     done(note, "export + quantize")
 
@@ -294,7 +282,11 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
             f"RoNIN reconstruction on held-out sequences; real-time factor from streaming replay "
             f"through tinyio_runtime (ONNX Runtime artifacts) or step time / latency (others)."
         ),
-        "artifact_notes": "latency: median, batch 1, one thread, each artifact in its own runtime.",
+        "pick": pick_per_precision(rows),
+        "artifact_notes": "latency: median, batch 1, one thread, each artifact in its own runtime, timed in "
+                          "interleaved rounds. Fastest passing artifact per precision on this machine: "
+                          + (", ".join(f"{p} {name}" for p, name in pick_per_precision(rows).items()) or "none")
+                          + " (benchmarks/bench_runtimes.py measures them further, beside R-ResNet).",
         "budget_notes": (
             "FLOPs thop-style, peak memory = weights + activation peak (docs/profiling.md); the paper's "
             "TinyIO_deploy FLOPs fit no layout with its parameter counts (docs/architecture.md)."
@@ -302,9 +294,19 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
     }
 
 
+def pick_per_precision(rows: Sequence[Mapping[str, Any]]) -> dict[str, str]:
+    """The fastest passing artifact (batch-1 latency) of each precision: which one to ship on this kind of CPU."""
+    best: dict[str, Mapping[str, Any]] = {}
+    for row in rows:
+        if row.get("verdict") == "pass" and row.get("latency_ms") is not None:
+            current = best.get(row["precision"])
+            if current is None or row["latency_ms"] < current["latency_ms"]:
+                best[row["precision"]] = row
+    return {p: f"{r['name']} ({r['runtime']}, {r['latency_ms']:.2f} ms)" for p, r in sorted(best.items())}
+
+
 def _figures(out: Path, report: Any, sequences: list, ref_predict, manifest: dict) -> dict[str, list[str]]:
     """Trajectory plots (offline RoNIN reconstruction on the checked crops), CDFs and the int8 layer plot."""
-
     figures: dict[str, list[str]] = {"Trajectories on held-out sequences": [], "CDF across sequences": [],
                                      "int8: per-layer error": []}
     by_name = {e["name"]: e for e in manifest["artifacts"]}

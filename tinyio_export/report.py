@@ -64,8 +64,11 @@ def budget_rows(report: Mapping[str, Any]) -> list[list[str]]:
 
 
 def format_terminal(report: Mapping[str, Any]) -> str:
-    parts = [table(ARTIFACT_HEADERS, artifact_rows(report), align="ll" + "r" * 8 + "l"), "",
-             table(BUDGET_HEADERS, budget_rows(report))]
+    parts = [table(ARTIFACT_HEADERS, artifact_rows(report), align="ll" + "r" * 8 + "l")]
+    if report.get("pick"):
+        parts.append("fastest per precision here (batch 1, one thread): "
+                     + ", ".join(f"{p} {name}" for p, name in report["pick"].items()))
+    parts += ["", table(BUDGET_HEADERS, budget_rows(report))]
     return "\n".join(parts)
 
 
@@ -155,7 +158,6 @@ def plot_int8_layers(path: Path, layers: Sequence[Mapping[str, Any]], excluded: 
 
 def _save_figure(fig: Any, path: str | os.PathLike) -> None:
     """A PNG written atomically (a killed or failing save never leaves a half-written plot)."""
-
     atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
 
 

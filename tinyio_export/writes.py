@@ -233,7 +233,6 @@ def guarded_output(target: str | os.PathLike, *, directory: bool, needed_bytes: 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write a text file (UTF-8) under the guard above and atomically: a report, a JUnit file."""
-
     path = Path(path)
     with guarded_output(path, directory=False, needed_bytes=len(text.encode()) + MB):
         return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))

@@ -41,7 +41,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .io import Recording, RecordingError
+from .recording import Recording, RecordingError
 from .resample import slerp_arrays
 
 ACCEL = "TYPE_ACCELEROMETER"

@@ -27,62 +27,17 @@ from __future__ import annotations
 import csv
 import itertools
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, List, Optional, Tuple
+from typing import Iterator, List, Tuple
 
 import numpy as np
 
-from . import timebase
+from . import android, ronin, timebase
+from .recording import Recording, RecordingError
 
 CSV_COLUMNS = ("t", "gx", "gy", "gz", "ax", "ay", "az", "qw", "qx", "qy", "qz")
 CSV_GT_COLUMNS = ("gt_x", "gt_y")
 CSV_BLOCK_ROWS = 65536  # rows parsed at a time: a few MB of text whatever the file's length
-
-
-class RecordingError(ValueError):
-    """An input recording cannot be used (missing, unreadable, wrong format)."""
-
-
-@dataclass
-class Recording:
-    """An IMU recording ready for :class:`~tinyio_runtime.reckoner.DeadReckoner`.
-
-    ``t`` (N,) s; ``gyro``, ``accel`` (N,3) device frame; ``game_rv`` (N,4)
-    (w,x,y,z); ``rotor`` (4,) or None (identity); ``gt_t`` (G,), ``gt_xy``
-    (G,2) ground truth or None; ``gt_kind`` says what the ground truth is:
-    ``"dense"`` (a position at every frame: ATE/RTE/PDE) or ``"waypoints"``
-    (sparse marked positions in a map frame: :func:`metrics.waypoint_metrics`).
-    ``meta``: reader-specific facts worth reporting (Android logs: the
-    orientation sensor used, lines per type, ...).
-    """
-
-    name: str
-    path: Path
-    kind: str  # "ronin", "csv" or "android"
-    t: np.ndarray
-    gyro: np.ndarray
-    accel: np.ndarray
-    game_rv: np.ndarray
-    rotor: Optional[np.ndarray] = None
-    gt_t: Optional[np.ndarray] = None
-    gt_xy: Optional[np.ndarray] = None
-    malformed_rows: int = 0
-    gt_kind: str = "dense"
-    meta: dict = field(default_factory=dict)
-    dropped_nonfinite: int = 0  # frames the reader dropped (RoNIN .hdf5); the reckoner counts the CSV's own
-
-    def __len__(self) -> int:
-        return int(self.t.shape[0])
-
-    @property
-    def has_gt(self) -> bool:
-        return self.gt_t is not None and self.gt_t.shape[0] >= 2
-
-    @property
-    def duration(self) -> float:
-        ft = self.t[np.isfinite(self.t)]
-        return float(ft.max() - ft.min()) if ft.size else 0.0
 
 
 def read_recording(path) -> Recording:
@@ -97,8 +52,6 @@ def read_recording(path) -> Recording:
         raise RecordingError(f"{p}: no such file or directory")
     if p.is_dir() or p.suffix.lower() in (".hdf5", ".h5") or p.name == "info.json":
         return read_ronin_recording(p)
-    from . import android
-
     if android.sniff_android_log(p) or (p.suffix.lower() in android.LOG_SUFFIXES and not _sniff_csv(p)):
         return android.read_android_log(p)
     return read_csv_recording(p)
@@ -121,7 +74,6 @@ def read_ronin_recording(path) -> Recording:
     IMU-only sequences (no ``pose`` group) are read too: no ground truth, identity rotor. Frames with a
     non-finite value are dropped by the reader and counted in :attr:`Recording.dropped_nonfinite`.
     """
-    from . import ronin
 
     try:
         seq = ronin.load_sequence(path, require_gt=False)

@@ -8,6 +8,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tinyio_runtime import android
+from tinyio_runtime.android import find_android_logs
+
 from ..console import Progress, info, table
 from ..data.bundled import bundled_sequences_dir
 from ..evaluate import EvaluateInputError, evaluate_sequences, load_evaluation_sequences, predictor_for, zero_velocity
@@ -44,7 +47,6 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """ATE / RTE / PDE on RoNIN-layout sequences, or the waypoint metrics on Android logs."""
-    from tinyio_runtime.android import find_android_logs
 
     if args.data and (Path(args.data).is_file() or find_android_logs(args.data)):
         return run_on_recordings(args)  # Android logs (waypoints) or a single recording file
@@ -96,7 +98,6 @@ def run(args: argparse.Namespace) -> int:
 def run_on_recordings(args: Any) -> int:
     """`tinyio-export evaluate MODEL --data LOGS`: the recordings form of the command (exit 1 if a walk was
     skipped, 2 if none could be read)."""
-    from tinyio_runtime import android
 
     paths = android.find_android_logs(args.data) or [Path(args.data)]
     if args.baseline:

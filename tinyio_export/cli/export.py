@@ -10,6 +10,7 @@ from ..checkpoint import load_checkpoint
 from ..console import table
 from ..export import ExportInputError, exit_code, export_artifacts
 from ..export.formats import FORMATS
+from ..export.mobile import NNAPI_DEPRECATION
 from ..util.errors import EXIT_UNUSABLE
 from .args import add_window_argument, int_at_least
 
@@ -42,7 +43,6 @@ def register(subparsers: Any) -> None:
 
 def summary(manifest: dict) -> str:
     """The export as a table, then its failures, skips and the mobile / int8 verdicts."""
-
     rows = []
     for a in manifest["artifacts"]:
         check = a["export_check"]
@@ -74,6 +74,7 @@ def summary(manifest: dict) -> str:
                 for ep in ("nnapi", "coreml_mlprogram", "coreml_neuralnetwork")
             )
         )
+        lines.append(f"  NNAPI: {u['nnapi'].get('deprecated', NNAPI_DEPRECATION)}")
     int8 = next((a for a in manifest["artifacts"] if a["name"] == "int8"), None)
     if int8:
         q = int8["quantization"]

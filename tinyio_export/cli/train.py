@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from tinyio_runtime.ronin import SequenceFormatError
+
 from ..checkpoint import load_checkpoint
 from ..data.training_set import DataSourceError, find_sources, windows_of
 from ..train import TrainSettings, train
@@ -54,7 +56,6 @@ def register(subparsers: Any) -> None:
 
 def load_sources(paths: list[str]) -> Any:
     """Every sequence and walk below `paths` (`data.training_set.find_sources`); an unusable folder is a UsageError."""
-    from tinyio_runtime.ronin import SequenceFormatError
 
     try:
         return find_sources(paths)

@@ -19,15 +19,17 @@ import numpy as np
 import torch
 
 from ..checkpoint import Checkpoint, load_checkpoint
+from ..data.check_windows import WINDOW_STEP
 from ..nets import config_to_dict
 from ..quantize import calibration_windows
 from ..writes import check_free_space, guarded_output
 from . import manifest as mf
 from .conformance import write_conformance_kit
-from .context import ExportContext, ExportOptions
+from .context import ExportContext
 from .errors import ExportInputError
 from .formats import parse_formats
 from .inputs import calibration_folder, load_sequences_for
+from .step import ExportOptions
 
 
 def exit_code(manifest: dict) -> int:
@@ -113,7 +115,9 @@ def _export_locked(ckpt: Any, out: Path, wanted: list[str], explicit: bool, *, c
     if calib_dir is not None or "int8" in wanted:
         calib_path = calibration_folder(calib_dir)
         calib_seqs = load_sequences_for(calib_path, "calibration" if calib_dir is not None else "bundled calibration")
-    calib_windows = calibration_windows(calib_seqs, config.window, 10, max_calib_windows) if calib_seqs else None
+    calib_windows = None
+    if calib_seqs:
+        calib_windows = calibration_windows(calib_seqs, config.window, WINDOW_STEP, max_calib_windows)
 
     check_free_space(out, estimate_export_bytes(deploy))
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from .. import console
-from ..data.check_windows import NoUsableWindows, edge_case_windows, select_windows
+from ..data.check_windows import WINDOW_STEP, NoUsableWindows, edge_case_windows, select_windows
 from ..onnx_file import build_metadata
 from ..quantize import calibration_windows
 from ..util.errors import ToolMissing, first_line
@@ -21,24 +21,13 @@ from .errors import CheckFailed, ExportInputError
 from .formats import FORMATS, artifact_path, operator_config_path, slot
 from .inputs import heldout_folder, load_sequences_for
 from .manifest import artifact_entry, max_diffs
+from .step import ExportOptions
 from .torchscript import trace
 
 
 @dataclass
-class ExportOptions:
-    """What the precision formats need beyond the model: calibration and held-out data, the ATE criterion."""
-
-    calib_windows: Any = None  # float32 (N, 6, window) or None
-    calib_path: Path | None = None
-    ate_fn: Callable[[Path], float] | None = None
-    heldout_dir: Any = None
-    latency_runs: int = 300
-    max_excluded: int | None = 64
-
-
-@dataclass
 class ExportContext:
-    """The state every format's write function shares (see `formats.Format.write`)."""
+    """The state every format's write function shares: the one implementation of `step.FormatContext`."""
 
     staging: Path
     work: Path
@@ -126,7 +115,7 @@ class ExportContext:
         try:
             held_seqs = load_sequences_for(heldout_folder(opts.heldout_dir), "held-out")
             # evenly spread over all the held-out data, and the exact windows verify picks by default
-            parts.append(calibration_windows(held_seqs, config.window, 10, 512))
+            parts.append(calibration_windows(held_seqs, config.window, WINDOW_STEP, 512))
             parts.append(select_windows(held_seqs, config.window, 256, 0)[0])
         except (NoUsableWindows, ExportInputError):  # no usable held-out sequence: the rest still counts
             pass

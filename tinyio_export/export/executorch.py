@@ -6,7 +6,7 @@ When `import executorch` fails the format is skipped with `ToolMissing` (listed 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch
@@ -15,9 +15,7 @@ from torch import nn
 from ..util.errors import ToolMissing
 from ..util.files import atomic_write
 from .mobile import to_mobile
-
-if TYPE_CHECKING:
-    from .context import ExportContext, ExportOptions
+from .step import ExportOptions, FormatContext
 
 
 def executorch_version() -> str:
@@ -57,7 +55,7 @@ def export_executorch(
             "lowered_from": "Conv2d form (export.mobile.to_mobile)"}
 
 
-def write_executorch(ctx: ExportContext, opts: ExportOptions) -> dict:
+def write_executorch(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `executorch` format: the XNNPACK-delegated program of the 2-D graph (skipped when not installed)."""
     version = executorch_version()  # ToolMissing -> skipped
     report = export_executorch(ctx.deploy, ctx.path("executorch"), ctx.ref_x)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from ..forms import CPU, CPU_CONV1D, CPU_INT8, MOBILE, PLAIN, GraphForm
 from .executorch import executorch_version, write_executorch
@@ -21,12 +21,10 @@ from .int8 import write_int8
 from .mobile import write_mobile
 from .onnx import write_onnx
 from .ort import write_ort
+from .step import ExportOptions, FormatContext
 from .torchscript import write_lite, write_torchscript
 
-if TYPE_CHECKING:
-    from .context import ExportContext, ExportOptions
-
-WriteFn = Callable[["ExportContext", "ExportOptions"], dict]
+WriteFn = Callable[[FormatContext, ExportOptions], dict]
 
 
 @dataclass(frozen=True)

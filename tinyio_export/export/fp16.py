@@ -3,19 +3,15 @@ Runtime's fp16 2-D conv kernels round differently), with as few leading layers i
 (`quantize.search_fp16`)."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 from ..onnx_file import OPSET
 from ..quantize import FP16_SEARCH_MARGIN, search_fp16
 from ..verify_rules import FIXED
 from .errors import CheckFailed
 from .onnx import export_onnx
-
-if TYPE_CHECKING:
-    from .context import ExportContext, ExportOptions
+from .step import ExportOptions, FormatContext
 
 
-def write_fp16(ctx: ExportContext, opts: ExportOptions) -> dict:
+def write_fp16(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `fp16` format, searched on the reference, calibration and held-out windows and the edge cases."""
     ctx.built("onnx")  # the base export's failure is reported under fp16 too
     source = ctx.work / "fp16_source.onnx"

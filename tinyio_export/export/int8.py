@@ -2,11 +2,9 @@
 until its ATE is within the criterion, and given tolerances from its own measured error (docs/export.md)."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
-from ..data.check_windows import NoUsableWindows, select_windows
+from ..data.check_windows import WINDOW_STEP, NoUsableWindows, select_windows
 from ..quantize import calibration_windows, default_ate_fn, quantize_int8
 from ..util.runners import load_runner
 from ..verify_rules import INT8_ATE_CHANGE_PCT, int8_error_figures
@@ -14,9 +12,7 @@ from .errors import CheckFailed, ExportInputError
 from .inputs import heldout_folder, load_sequences_for
 from .manifest import max_diffs
 from .onnx import export_onnx
-
-if TYPE_CHECKING:
-    from .context import ExportContext, ExportOptions
+from .step import ExportOptions, FormatContext
 
 INT8_TOLERANCE_FACTOR = 1.5  # int8's max_abs tolerance = this x the max abs diff measured at export
 # int8's median / p90 bounds: this x the file's own figures at export. Quantiles of a few hundred windows move
@@ -30,7 +26,7 @@ def _bound(measured: float, factor: float = INT8_TOLERANCE_FACTOR) -> float:
     return float(f"{max(factor * measured, 1e-6):.3g}")
 
 
-def write_int8(ctx: ExportContext, opts: ExportOptions) -> dict:
+def write_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `int8` format: quantized, its ATE criterion met, its tolerances measured on every window it was judged on."""
     src = ctx.built("onnx")
     calib = opts.calib_windows
@@ -39,9 +35,9 @@ def write_int8(ctx: ExportContext, opts: ExportOptions) -> dict:
     window = ctx.deploy.config.window
     basis = [calib]
     held_seqs = load_sequences_for(heldout_folder(opts.heldout_dir), "held-out")
-    ate_fn = opts.ate_fn or default_ate_fn(held_seqs, window, 10)
+    ate_fn = opts.ate_fn or default_ate_fn(held_seqs, window, WINDOW_STEP)
     if held_seqs:  # the bound must cover the data verify will check, whoever judges the ATE
-        basis.append(calibration_windows(held_seqs, window, 10, 512))
+        basis.append(calibration_windows(held_seqs, window, WINDOW_STEP, 512))
     # quantized from the CPU form made for it (export.cpu_form): DPAA in 2-D, one stem conv per sensor
     source = ctx.work / "int8_source.onnx"
     source_report = export_onnx(ctx.deploy, source, ctx.meta["fp32"], ctx.ref_x[:8], ctx.work,
@@ -61,7 +57,7 @@ def write_int8(ctx: ExportContext, opts: ExportOptions) -> dict:
                        f"ATE {report['ate_change_pct']:+.2f} %, {len(report['excluded_nodes'])} in float"}
 
 
-def _measured_tolerance(ctx: ExportContext, x: np.ndarray, held_seqs: list,
+def _measured_tolerance(ctx: FormatContext, x: np.ndarray, held_seqs: list,
                         ate_change_pct: float) -> tuple[dict, dict]:
     """The staged int8 file's check and tolerances. The bound covers more than the reference set: every
     calibration (and held-out) window too, so a later check on other real windows measures a regression, not the

@@ -130,14 +130,6 @@ def write_manifest(directory: Path, manifest: Mapping[str, Any]) -> Path:
     return atomic_write(directory / MANIFEST_NAME, lambda tmp: Path(tmp).write_text(text))
 
 
-def read_manifest(directory: str | os.PathLike) -> dict[str, Any]:
-    path = Path(directory) / MANIFEST_NAME
-    data = json.loads(path.read_text())
-    if data.get("schema") != SCHEMA:
-        raise ValueError(f"{path}: manifest schema {data.get('schema')!r}, expected {SCHEMA}")
-    return data
-
-
 def find_artifact(manifest: Mapping[str, Any], name: str) -> dict[str, Any] | None:
     return next((a for a in manifest.get("artifacts", []) if a.get("name") == name), None)
 

@@ -16,7 +16,7 @@ import io
 import logging
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 import torch
@@ -26,10 +26,7 @@ from ..nets.dpaa import DPAA, TemporalPool
 from ..nets.layers import conv2d_from_conv1d, maxpool2d_from_maxpool1d
 from ..onnx_file import check_io_contract, finish_onnx
 from .onnx import simplify, torch_to_onnx
-
-if TYPE_CHECKING:
-    from .context import ExportContext, ExportOptions
-
+from .step import ExportOptions, FormatContext
 
 _UNSUPPORTED_1D = (
     nn.BatchNorm1d,
@@ -149,11 +146,23 @@ def mobile_usability(path: Path) -> dict[str, Any]:
         summary = _partition_summary(info)
         if name == "nnapi" and rank_violations:  # NNAPI: "Only 2D Conv/Pool is supported"
             summary["not_2d"] = rank_violations
+        if name == "nnapi":
+            summary["deprecated"] = NNAPI_DEPRECATION
         summary["all_nodes_supported"] = (summary["supported_nodes"] == summary["nodes"] and summary["partitions"] == 1
                                           and not summary.get("not_2d"))
         result[name] = summary
     result["log"] = [line for line in log.getvalue().splitlines() if line.strip()]
     return result
+
+
+NNAPI_DEPRECATION = ("Android's NNAPI is deprecated since Android 15; Google's migration guide points apps to "
+                     "LiteRT (the litert formats)")
+
+
+def ep_verdicts(usability: Mapping[str, Any]) -> str:
+    """The EPs' verdicts in one line, NNAPI's deprecation said beside its own."""
+    return ", ".join(f"{ep} {usability[ep]['verdict']}" + (" (deprecated since Android 15)" if ep == "nnapi" else "")
+                     for ep in ("nnapi", "coreml_mlprogram", "coreml_neuralnetwork"))
 
 
 def export_mobile(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
@@ -177,11 +186,10 @@ def export_mobile(deploy: nn.Module, path: Path, metadata: Mapping[str, str], pr
             "mobile_usability": usability}
 
 
-def write_mobile(ctx: ExportContext, opts: ExportOptions) -> dict:
+def write_mobile(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `mobile` format: the 2-D, batch-1 graph for the mobile EPs, with what their checker says."""
     report = export_mobile(ctx.deploy, ctx.path("mobile"), ctx.meta["fp32"], ctx.ref_x[:8], ctx.work)
     check, tol = ctx.fixed_check("mobile")
     usability = report.pop("mobile_usability")
-    verdicts = {ep: usability[ep]["verdict"] for ep in ("nnapi", "coreml_mlprogram", "coreml_neuralnetwork")}
     return {"check": check, "tolerance": tol, "opset": report.pop("opset"), "mobile_usability": usability,
-            "mobile_export": report, "_detail": ", ".join(f"{k} {v}" for k, v in verdicts.items())}
+            "mobile_export": report, "_detail": ep_verdicts(usability)}

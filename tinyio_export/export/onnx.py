@@ -10,7 +10,7 @@ import io
 import logging
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterator, Mapping
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 import torch
@@ -31,9 +31,7 @@ from ..onnx_file import (
 )
 from ..util.runs import ort_session, run_onnx
 from .cpu_form import to_cpu_form
-
-if TYPE_CHECKING:
-    from .context import ExportContext, ExportOptions
+from .step import ExportOptions, FormatContext
 
 
 @contextlib.contextmanager
@@ -222,7 +220,7 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
             "simplify": simp, "channel_means_as_matmul": rewritten, "warnings": warnings_out}
 
 
-def write_onnx(ctx: ExportContext, opts: ExportOptions) -> dict:
+def write_onnx(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `onnx` format: the fp32 file in its CPU graph form, checked on the reference inputs."""
     report = export_onnx(ctx.deploy, ctx.path("onnx"), ctx.meta["fp32"], ctx.ref_x[:8], ctx.work,
                          graph_form=ctx.source("onnx"))

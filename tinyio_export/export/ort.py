@@ -15,14 +15,12 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import onnxruntime
 
 from ..onnx_file import OPSET
-
-if TYPE_CHECKING:
-    from .context import ExportContext, ExportOptions
+from .step import ExportOptions, FormatContext
 
 
 def export_ort(onnx_path: Path, ort_path: Path, config_path: Path, *, target_platform: str = "arm") -> dict[str, Any]:
@@ -62,7 +60,7 @@ def export_ort(onnx_path: Path, ort_path: Path, config_path: Path, *, target_pla
     }
 
 
-def write_ort(ctx: ExportContext, opts: ExportOptions) -> dict:
+def write_ort(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `ort` format, converted from the onnx file, with its operator config beside it."""
     src = ctx.built("onnx")
     config = ctx.operator_config_path()

@@ -10,16 +10,14 @@ from __future__ import annotations
 import json
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 import torch
 from torch import nn
 
 from ..util.files import atomic_write
-
-if TYPE_CHECKING:
-    from .context import ExportContext, ExportOptions
+from .step import ExportOptions, FormatContext
 
 EXTRA_FILE = "tinyio.json"  # the metadata, stored inside the archive (torch.jit.load(..., _extra_files=...))
 
@@ -74,7 +72,7 @@ def example_input(probe: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(probe[:2], dtype=np.float32))
 
 
-def write_torchscript(ctx: ExportContext, opts: ExportOptions) -> dict:
+def write_torchscript(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `torchscript` format: the traced deploy model, saved with its metadata."""
     traced, trace_warnings = ctx.traced()
     report = save_torchscript(traced, ctx.path("torchscript"), ctx.meta["fp32"])
@@ -84,7 +82,7 @@ def write_torchscript(ctx: ExportContext, opts: ExportOptions) -> dict:
             "torchscript_export": report, "_detail": f"max diff {check['max_abs_diff']:.2g}"}
 
 
-def write_lite(ctx: ExportContext, opts: ExportOptions) -> dict:
+def write_lite(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `lite` format: the same trace for the lite interpreter."""
     report = export_lite(ctx.traced()[0], ctx.path("lite"), ctx.meta["fp32"])
     check, tol = ctx.fixed_check("lite")

@@ -6,20 +6,22 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from tinyio_runtime.metrics import ate, ronin_trajectory
+from tinyio_runtime.ronin import make_windows
+
+from ..data.check_windows import WINDOW_STEP
 from ..util.runners import onnxruntime_runner
 
 AteFn = Callable[[Path], float]
 
 
-def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = 10) -> AteFn:
+def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = WINDOW_STEP) -> AteFn:
     """ate_fn(onnx_path): mean ATE (m) over `sequences` of the file run on ONNX Runtime (1 thread).
 
     Windows by tinyio_runtime.ronin.make_windows(seq, window, step); positions by RoNIN's
     reconstruction (tinyio_runtime.metrics.ronin_trajectory from the first ground-truth position);
     ATE against the ground-truth xy (tinyio_runtime.metrics.ate).
     """
-    from tinyio_runtime.metrics import ate, ronin_trajectory
-    from tinyio_runtime.ronin import make_windows
 
     prepared = []
     for seq in sequences:

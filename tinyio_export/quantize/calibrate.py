@@ -8,9 +8,11 @@ from onnxruntime.quantization import CalibrationDataReader
 
 from tinyio_runtime.ronin import make_windows
 
+from ..data.check_windows import WINDOW_STEP
+
 
 def calibration_windows(
-    sequences: Sequence[Any], window: int = 200, step: int = 10, max_windows: int = 512
+    sequences: Sequence[Any], window: int = 200, step: int = WINDOW_STEP, max_windows: int = 512
 ) -> np.ndarray:
     """RoNIN windows of the sequences (make_windows), evenly subsampled to at most `max_windows`;
     float32 (M, 6, window)."""

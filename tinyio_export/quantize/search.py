@@ -7,6 +7,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from tinyio_runtime.model import load_session, run_windows
+
 from ..onnx_file import finish_onnx, opset_of
 from ..util.errors import change_pct
 from ..util.files import file_sha256
@@ -40,7 +42,6 @@ def _int8_criterion(reference_path: Path, windows: np.ndarray, float_ate: float,
                     tolerance_pct: float) -> Callable[[Path, float], bool]:
     """`meets(path, ate)`: |ATE change| within `tolerance_pct` and the per-window output error on (up to 256 of)
     `windows` below `INT8_SEARCH_MARGIN` x the project's int8 ceilings (verify_rules), against the fp32 file."""
-    from tinyio_runtime.model import load_session, run_windows
 
     x = windows[np.linspace(0, len(windows) - 1, min(256, len(windows))).round().astype(int)]
     reference = np.asarray(run_windows(load_session(str(reference_path)), x), np.float64)

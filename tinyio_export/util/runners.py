@@ -28,7 +28,6 @@ def _as_windows(x: np.ndarray) -> np.ndarray:
 
 def _chunked(call: Callable[[np.ndarray], np.ndarray], batch: int | None) -> Runner:
     """Feed `call` in chunks: of exactly `batch` (zero-padded) for fixed-batch files, else up to DYNAMIC_CHUNK."""
-
     def run(x: np.ndarray) -> np.ndarray:
         x = _as_windows(x)
         n = x.shape[0]

@@ -105,7 +105,6 @@ def file_check(entry: Mapping[str, Any], directory: Path) -> Check:
 
 def _bounds(entry: Mapping[str, Any], speed: float | None = None) -> tuple[dict[str, float], list[str]]:
     """The project's bounds for the entry's precision, tightened (never loosened) by its manifest tolerance."""
-
     return effective_bounds(entry["precision"], entry.get("tolerance"), speed)
 
 
@@ -271,7 +270,6 @@ def contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manif
 
 def _slot_problems(entry: Mapping[str, Any], arch: str) -> tuple[dict[str, Any] | None, list[str]]:
     """The exporter's slot for `entry` in an `arch` export, and how the entry differs from it (one line each)."""
-
     if entry["name"] not in FORMATS:
         return None, [f"{entry['name']!r} is not a slot of the exporter ({', '.join(FORMATS)})"]
     try:

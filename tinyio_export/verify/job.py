@@ -4,8 +4,14 @@ from __future__ import annotations
 import copy
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from tinyio_runtime.ronin import SequenceFormatError, load_sequences
 
 from ..checkpoint import Checkpoint, load_checkpoint
 from ..console import step
@@ -39,8 +45,6 @@ from .results import ArtifactResult, Check, VerifyReport
 
 
 def load_check_sequences(data: Any) -> tuple[list[Any], str]:
-    from tinyio_runtime.ronin import SequenceFormatError, load_sequences
-
     if data is None:
 
         data = bundled_sequences_dir("heldout")
@@ -72,8 +76,6 @@ def verify(
     Raises CheckpointError / BudgetError /
     VerifyInputError for unusable input; check failures are in the report (`.passed`, `.failures()`).
     """
-    import torch
-
     names = list(names) if names is not None else None  # read twice below: a generator would be used up
     previous_threads = torch.get_num_threads()
     if threads is not None:
@@ -86,96 +88,89 @@ def verify(
         torch.set_num_threads(previous_threads)
 
 
-def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: Any, windows: int, seed: int,
-            trajectory_seconds: float, names: Iterable[str] | None, progress: bool,
-            require: list[str]) -> VerifyReport:
-    import torch
+@dataclass
+class CheckInputs:
+    """What every artifact is run on: real windows, edge cases and trajectory crops, and their description."""
 
-    start = time.perf_counter()
-    quiet = not progress
-    directory = Path(artifact_dir)
-    manifest = read_manifest(directory)
-    if not isinstance(ckpt, Checkpoint):
-        ckpt = load_checkpoint(ckpt)
-    model = ckpt.model.eval()
-    config = model.config
+    x_real: np.ndarray
+    x_edge: np.ndarray
+    edge_names: list[str]
+    sequences: list[Any]  # the trajectory check's crops
+    window: int
+    info: dict[str, Any]
+
+
+def pick_inputs(data: Any, config: Any, windows: int, seed: int, trajectory_seconds: float) -> CheckInputs:
+    """The check inputs from `data` (default: the bundled held-out split); VerifyInputError when none is usable."""
     window = int(config.window)
-    source = source_check(ckpt, manifest)
+    sequences, data_label = load_check_sequences(data)
+    try:
+        x_real, info = select_windows(sequences, window, windows, seed)
+    except NoUsableWindows as exc:
+        raise VerifyInputError(str(exc)) from None
+    edge_names, x_edge = edge_case_windows(window, config.in_channels)
+    crops = crop_sequences(sequences, trajectory_seconds, window)
+    info.update({"data": data_label, "edge_cases": edge_names,
+                 "trajectory_sequences": [{"sequence": s.name, "frames": int(s.n_frames),
+                                           "seconds": round(float(s.duration), 2)} for s in crops],
+                 "trajectory_seconds": round(sum(float(s.duration) for s in crops), 2)})
+    return CheckInputs(x_real, x_edge, edge_names, crops, window, info)
 
-    with step("reading data and picking inputs", quiet) as note:
-        sequences, data_label = load_check_sequences(data)
+
+def reference_outputs(model: Any, form: str, inputs: CheckInputs) -> tuple[dict, dict, dict]:
+    """The checkpoint model's velocities (float32, judged; float64, reported), its trajectories, and their summary."""
+    model64 = copy.deepcopy(model).double().eval()
+    ref = {
+        "real32": reference_run(model, inputs.x_real, torch.float32),
+        "real64": reference_run(model64, inputs.x_real, torch.float64),
+        "edge32": reference_run(model, inputs.x_edge, torch.float32),
+        "edge64": reference_run(model64, inputs.x_edge, torch.float64),
+    }
+    del model64
+    recorder = Recorder(torch_predictor(model))
+    ref_traj = (evaluate_sequences(recorder, inputs.sequences, inputs.window, WINDOW_STEP) if inputs.sequences
+                else {"mean": {}, "sequences": []})
+    ref_traj["velocities"] = recorder.all()
+    summary = {
+        "model": f"{form}-form checkpoint model, eval mode, torch {torch.__version__}",
+        "fp32_vs_fp64_real": velocity_errors(ref["real32"], ref["real64"]),
+        "fp32_vs_fp64_edge": velocity_errors(ref["edge32"], ref["edge64"]),
+        "trajectory": {"mean": ref_traj["mean"], "sequences": ref_traj["sequences"]},
+    }
+    return ref, ref_traj, summary
+
+
+def artifact_result(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any],
+                    inputs: CheckInputs, ref: dict, ref_traj: dict) -> ArtifactResult:
+    """Every check of one manifest entry: file, contents, then (when it loads) tensors and trajectories."""
+    res = ArtifactResult(name=entry["name"], format=entry["format"], precision=entry["precision"],
+                         runtime=entry["runtime"], path=entry["path"], size_bytes=entry.get("size_bytes"))
+    res.checks.append(timed(lambda: file_check(entry, directory)))
+    file_result = res.checks[-1]
+    if file_result.details.get("size_bytes") is not None:
+        res.size_bytes = file_result.details["size_bytes"]
+    res.checks.append(timed(lambda: contents_check(entry, directory, config, manifest)))
+    runner = None
+    if (directory / entry["path"]).is_file():
         try:
-            x_real, inputs = select_windows(sequences, window, windows, seed)
-        except NoUsableWindows as exc:
-            raise VerifyInputError(str(exc)) from None
-        edge_names, x_edge = edge_case_windows(window, config.in_channels)
-        traj_seqs = crop_sequences(sequences, trajectory_seconds, window)
-        inputs.update({"data": data_label, "edge_cases": edge_names,
-                       "trajectory_sequences": [{"sequence": s.name, "frames": int(s.n_frames),
-                                                 "seconds": round(float(s.duration), 2)} for s in traj_seqs],
-                       "trajectory_seconds": round(sum(float(s.duration) for s in traj_seqs), 2)})
-        note["detail"] = (
-            f"{len(x_real)} windows + {len(x_edge)} edge cases, {inputs['trajectory_seconds']:.0f} s of trajectories"
-        )
+            runner = load_runner(entry, directory)
+        except Exception as exc:  # a corrupt file, a runtime that cannot load it
+            res.checks.append(Check("tensors", "failed", f"cannot load in {entry['runtime']}: {first_line(exc)}"))
+    else:
+        res.checks.append(Check("tensors", "skipped", "not run: artifact file missing"))
+    if runner is None:
+        res.checks.append(Check("trajectories", "skipped", "not run: artifact could not be loaded"))
+        return res
+    res.checks.append(timed(lambda: guarded("tensors", lambda: tensor_check(
+        entry, runner, inputs.x_real, inputs.x_edge, inputs.edge_names, ref))))
+    res.checks.append(timed(lambda: guarded("trajectories", lambda: trajectory_check(
+        entry, runner, inputs.sequences, ref_traj, inputs.window))))
+    return res
 
-    with step("reference (checkpoint model, float32 and float64)", quiet) as note:
-        model64 = copy.deepcopy(model).double().eval()
-        ref = {
-            "real32": reference_run(model, x_real, torch.float32),
-            "real64": reference_run(model64, x_real, torch.float64),
-            "edge32": reference_run(model, x_edge, torch.float32),
-            "edge64": reference_run(model64, x_edge, torch.float64),
-        }
-        del model64
 
-        recorder = Recorder(torch_predictor(model))
-        ref_traj = (
-            evaluate_sequences(recorder, traj_seqs, window, WINDOW_STEP) if traj_seqs else {"mean": {}, "sequences": []}
-        )
-        ref_traj["velocities"] = recorder.all()
-        reference = {
-            "model": f"{ckpt.form}-form checkpoint model, eval mode, torch {torch.__version__}",
-            "fp32_vs_fp64_real": velocity_errors(ref["real32"], ref["real64"]),
-            "fp32_vs_fp64_edge": velocity_errors(ref["edge32"], ref["edge64"]),
-            "trajectory": {"mean": ref_traj["mean"], "sequences": ref_traj["sequences"]},
-        }
-        note["detail"] = f"float32 vs float64 max |dv| {reference['fp32_vs_fp64_real']['max_abs']:.2g} m/s"
-
-    wanted = set(names) if names is not None else None
-    results: list[ArtifactResult] = []
-    for entry in manifest["artifacts"]:
-        if wanted is not None and entry["name"] not in wanted:
-            continue
-        with step(f"{entry['name']} ({entry['format']}, {entry['precision']}, {entry['runtime']})", quiet) as note:
-            res = ArtifactResult(name=entry["name"], format=entry["format"], precision=entry["precision"],
-                                 runtime=entry["runtime"], path=entry["path"], size_bytes=entry.get("size_bytes"))
-            res.checks.append(timed(lambda: file_check(entry, directory)))
-            file_result = res.checks[-1]
-            if file_result.details.get("size_bytes") is not None:
-                res.size_bytes = file_result.details["size_bytes"]
-            res.checks.append(timed(lambda: contents_check(entry, directory, config, manifest)))
-            runner = None
-            if (directory / entry["path"]).is_file():
-                try:
-                    runner = load_runner(entry, directory)
-                except Exception as exc:  # a corrupt file, a runtime that cannot load it
-                    res.checks.append(
-                        Check("tensors", "failed", f"cannot load in {entry['runtime']}: {first_line(exc)}")
-                    )
-            else:
-                res.checks.append(Check("tensors", "skipped", "not run: artifact file missing"))
-            if runner is not None:
-                res.checks.append(timed(lambda: guarded("tensors", lambda: tensor_check(
-                    entry, runner, x_real, x_edge, edge_names, ref))))
-                res.checks.append(timed(lambda: guarded("trajectories", lambda: trajectory_check(
-                    entry, runner, traj_seqs, ref_traj, window))))
-            else:
-                res.checks.append(Check("trajectories", "skipped", "not run: artifact could not be loaded"))
-            note["detail"] = (
-                "ok" if res.passed else "FAILED: " + "; ".join(c.name for c in res.checks if c.status == "failed")
-            )
-        results.append(res)
-
+def unexported_results(manifest: Mapping[str, Any], wanted: set[str] | None, require: Sequence[str]) -> list:
+    """The formats the manifest lists as failed (failed here too) or skipped (failed when required)."""
+    results = []
     for item in manifest.get("failed", []) or []:
         if wanted is None or item.get("name") in wanted:
             results.append(unexported_result(item, "failed", f"export failed: {item.get('error', '?')}"))
@@ -184,7 +179,42 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
             status, why = ("failed", "required format not exported") if item.get("name") in require else (
                 "skipped", "not exported")
             results.append(unexported_result(item, status, f"{why}: {item.get('reason', '?')}"))
+    return results
 
+
+def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: Any, windows: int, seed: int,
+            trajectory_seconds: float, names: Iterable[str] | None, progress: bool,
+            require: list[str]) -> VerifyReport:
+    start = time.perf_counter()
+    quiet = not progress
+    directory = Path(artifact_dir)
+    manifest = read_manifest(directory)
+    if not isinstance(ckpt, Checkpoint):
+        ckpt = load_checkpoint(ckpt)
+    model = ckpt.model.eval()
+    config = model.config
+    source = source_check(ckpt, manifest)
+
+    with step("reading data and picking inputs", quiet) as note:
+        inputs = pick_inputs(data, config, windows, seed, trajectory_seconds)
+        note["detail"] = (f"{len(inputs.x_real)} windows + {len(inputs.x_edge)} edge cases, "
+                          f"{inputs.info['trajectory_seconds']:.0f} s of trajectories")
+    with step("reference (checkpoint model, float32 and float64)", quiet) as note:
+        ref, ref_traj, reference = reference_outputs(model, ckpt.form, inputs)
+        note["detail"] = f"float32 vs float64 max |dv| {reference['fp32_vs_fp64_real']['max_abs']:.2g} m/s"
+
+    wanted = set(names) if names is not None else None
+    results: list[ArtifactResult] = []
+    for entry in manifest["artifacts"]:
+        if wanted is not None and entry["name"] not in wanted:
+            continue
+        with step(f"{entry['name']} ({entry['format']}, {entry['precision']}, {entry['runtime']})", quiet) as note:
+            res = artifact_result(entry, directory, config, manifest, inputs, ref, ref_traj)
+            note["detail"] = (
+                "ok" if res.passed else "FAILED: " + "; ".join(c.name for c in res.checks if c.status == "failed")
+            )
+        results.append(res)
+    results += unexported_results(manifest, wanted, require)
     results += required_results(manifest, require)
     if wanted is None:
         results.append(folder_result(manifest, directory))
@@ -199,6 +229,6 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
         artifact_dir=str(directory),
         manifest={k: manifest.get(k) for k in ("schema", "tinyio_export_version", "created_utc", "torch", "onnxruntime",
                                                "reference_inputs")},
-        source=source, reference=reference, inputs=inputs, artifacts=results, budget=budget_result,
+        source=source, reference=reference, inputs=inputs.info, artifacts=results, budget=budget_result,
         seconds=time.perf_counter() - start,
     )

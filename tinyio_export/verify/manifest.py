@@ -7,11 +7,10 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 from ..export.formats import DEFAULT_REQUIRED, parse_formats
+from ..export.manifest import MANIFEST_NAME
 from ..util.files import file_sha256
 from ..verify_rules import PRECISIONS, tolerance_problems
 from .results import ArtifactResult, Check
-
-MANIFEST_NAME = "manifest.json"
 
 
 class VerifyInputError(Exception):
@@ -127,7 +126,6 @@ def required_results(manifest: Mapping[str, Any], require: Sequence[str]) -> lis
 
 def folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResult:
     """Every file in the folder is the manifest, an artifact, or one of its hashed `files`; others are named."""
-
     known = {MANIFEST_NAME} | {a["path"] for a in manifest["artifacts"]}
     problems, warnings, checked = [], [], []
     for item in manifest.get("files", []) or []:

@@ -1,14 +1,12 @@
-"""Renderings of a VerifyReport: the terminal table, JUnit XML (xml.etree) and Markdown."""
+"""Renderings of a VerifyReport (`results.VerifyReport`, taken as it is: this module imports nothing of verify):
+the terminal table, JUnit XML (xml.etree) and Markdown."""
 from __future__ import annotations
 
 import json
 import xml.etree.ElementTree as ET
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from ..console import table
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .results import ArtifactResult, VerifyReport
 
 _BUDGET_LABELS = {"params": "params", "flops": "FLOPs (thop)", "peak_memory_mb": "peak memory (MB)"}
 EDGE_NOTE = ("Edge cases (zeros, accel ±16 g, gyro ±2000 deg/s, step changes) are judged by |dv| <= tol·(1+|v_ref|), "
@@ -29,7 +27,7 @@ def _budget_value(metric: str, value: float) -> str:
     return f"{value:,.3f}" if metric == "peak_memory_mb" else f"{int(value):,}"
 
 
-def _verdict(art: "ArtifactResult") -> str:
+def _verdict(art: Any) -> str:
     if art.status == "skipped":
         return "skipped"
     if art.passed:
@@ -37,7 +35,7 @@ def _verdict(art: "ArtifactResult") -> str:
     return "FAIL: " + ", ".join(c.name for c in art.checks if c.status == "failed")
 
 
-def artifact_rows(report: "VerifyReport") -> list[list[str]]:
+def artifact_rows(report: Any) -> list[list[str]]:
     """Rows: artifact, format, precision, size, max |dv| vs fp32, tolerance, vs fp64, ATE, ΔATE, verdict."""
     ref_mean = report.reference.get("trajectory", {}).get("mean", {})
     rows = [["reference", "torch", "fp32", "-", "-", "-", _g(report.reference["fp32_vs_fp64_real"]["max_abs"]),
@@ -60,14 +58,14 @@ def artifact_rows(report: "VerifyReport") -> list[list[str]]:
 _HEAD = ["artifact", "format", "precision", "size", "max |dv|", "tol", "vs fp64", "ATE (m)", "ΔATE", "verdict"]
 
 
-def budget_rows(report: "VerifyReport") -> list[list[str]]:
+def budget_rows(report: Any) -> list[list[str]]:
     if report.budget is None:
         return []
     return [[_BUDGET_LABELS.get(m, m), _budget_value(m, c["value"]), _budget_value(m, c["limit"]), f"{c['ratio']:.3f}",
              "ok" if c["ok"] else "OVER"] for m, c in report.budget.checks.items()]
 
 
-def _header_lines(report: "VerifyReport") -> list[str]:
+def _header_lines(report: Any) -> list[str]:
     ck, m, inp = report.checkpoint, report.manifest, report.inputs
     traj = inp.get("trajectory_sequences", [])
     return [
@@ -82,7 +80,7 @@ def _header_lines(report: "VerifyReport") -> list[str]:
     ]
 
 
-def terminal(report: "VerifyReport") -> str:
+def terminal(report: Any) -> str:
     lines = _header_lines(report) + ["", table(_HEAD, artifact_rows(report), align="llllrrrrrl")]
     lines += ["", EDGE_NOTE]
     if report.budget is not None:
@@ -99,7 +97,7 @@ def terminal(report: "VerifyReport") -> str:
     return "\n".join(lines)
 
 
-def markdown(report: "VerifyReport") -> str:
+def markdown(report: Any) -> str:
     def md_table(head: list[str], rows: list[list[str]]) -> list[str]:
         esc = lambda s: str(s).replace("|", "\\|")  # noqa: E731
         return ["| " + " | ".join(esc(h) for h in head) + " |", "|" + "---|" * len(head)] + [
@@ -125,7 +123,7 @@ def markdown(report: "VerifyReport") -> str:
     return "\n".join(out)
 
 
-def junit_xml(report: "VerifyReport") -> str:
+def junit_xml(report: Any) -> str:
     """One testsuite; testcases: the checkpoint match, every artifact's checks, every budget metric."""
     cases: list[tuple[str, str, str, str, float, str]] = []  # classname, name, status, message, seconds, text
     cases.append(("verify.checkpoint", "source checkpoint", report.source.status, report.source.message,
