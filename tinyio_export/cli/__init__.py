@@ -1,9 +1,11 @@
-"""`tinyio-export`: one module per command, each registered the same way (`register(subparsers)` adds its
-parser, `run(args)` does the work and returns the exit code); no argparse anywhere else in the package.
+"""`tinyio-export`: one module per command, each registered the same way: `NAME`, `HELP`, `DESCRIPTION`,
+`add_arguments(parser)` and `run(args)`, which does the work and returns the exit code; no argparse anywhere else
+in the package.
 
 Exit codes: 0 success, 1 a check failed (budget, parity), 2 unusable input (missing or unreadable files).
 The commands import their heavy libraries (torch) inside `run`, so `--help` and argument errors stay fast.
 """
+
 from __future__ import annotations
 
 import sys
@@ -21,14 +23,32 @@ from . import calibrate_speed, conformance, deploy, evaluate, export, fuse, prof
 from .args import OneLineParser
 
 # In help order.
-COMMANDS: tuple[Any, ...] = (profile, fuse, calibrate_speed, simulate, train, evaluate, deploy, export, verify,
-                             conformance)
+COMMANDS: tuple[Any, ...] = (
+    profile,
+    fuse,
+    calibrate_speed,
+    simulate,
+    train,
+    evaluate,
+    deploy,
+    export,
+    verify,
+    conformance,
+)
 
 # Errors that mean "this input cannot be used": one line, exit 2, never a traceback. OSError covers an
 # unwritable or read-only --out, a directory given for a file (--junit DIR, --out DIR), a full disk.
 _UNUSABLE: tuple[type[BaseException], ...] = (
-    CheckpointError, BudgetError, ExportInputError, VerifyInputError, UsageError, OutputError, FileNotFoundError,
-    FileExistsError, OSError)
+    CheckpointError,
+    BudgetError,
+    ExportInputError,
+    VerifyInputError,
+    UsageError,
+    OutputError,
+    FileNotFoundError,
+    FileExistsError,
+    OSError,
+)
 
 
 def build_parser() -> OneLineParser:
@@ -41,7 +61,9 @@ def build_parser() -> OneLineParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for command in COMMANDS:
-        command.register(sub)
+        p = sub.add_parser(command.NAME, help=command.HELP, description=command.DESCRIPTION)
+        command.add_arguments(p)
+        p.set_defaults(func=command.run)
     return parser
 
 

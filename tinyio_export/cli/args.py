@@ -23,6 +23,7 @@ class OneLineParser(argparse.ArgumentParser):
 
 def int_at_least(low: int, high: int | None = None) -> Callable[[str], int]:
     """An argparse type: an integer in [low, high] (high: no bound when None)."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -39,6 +40,7 @@ def int_at_least(low: int, high: int | None = None) -> Callable[[str], int]:
 
 def finite_float(low: float, high: float | None = None, *, inclusive_low: bool = False) -> Callable[[str], float]:
     """An argparse type: a finite number above `low` (or at least it, inclusive_low) and at most `high`."""
+
     def parse(text: str) -> float:
         try:
             value = float(text)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
 
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..evaluate import torch_predictor
@@ -15,16 +14,17 @@ from ..writes import guarded_output
 from .args import add_file_output_arguments, dump_json, int_at_least, new_output_file
 from .train import load_sources
 
+NAME = "calibrate-speed"
+HELP = "fit one output gain so dead-reckoned distances match waypoints"
+DESCRIPTION = (
+    "Fit the least-squares gain of the distances the streamed estimate covers between "
+    "consecutive waypoints onto the true ones, on training walks, and fold it into the "
+    "last layer (docs/training.md)."
+)
 
-def register(subparsers: Any) -> None:
-    """Add `calibrate-speed` to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "calibrate-speed",
-        help="fit one output gain so dead-reckoned distances match waypoints",
-        description="Fit the least-squares gain of the distances the streamed estimate covers between "
-        "consecutive waypoints onto the true ones, on training walks, and fold it into the "
-        "last layer (docs/training.md).",
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of `calibrate-speed`."""
     p.add_argument("checkpoint", help="checkpoint to calibrate (train or deploy form)")
     p.add_argument(
         "--data",
@@ -37,7 +37,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--step", type=int_at_least(1), default=10, help="window step in frames (default 10)")
     p.add_argument("--threads", type=int_at_least(1, 1024), default=1, help="torch threads")
     add_file_output_arguments(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -3,23 +3,23 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from ..pipeline import deploy
 from ..report import format_terminal
 from ..util.errors import EXIT_CHECK_FAILED, EXIT_OK
 from .args import add_window_argument, dump_json, finite_float, format_list
 
+NAME = "deploy"
+HELP = "the whole job: checkpoint -> verified phone artifacts + report"
+DESCRIPTION = (
+    "Load, fuse and fold, export every format (int8 calibrated), verify every "
+    "artifact, profile against the budget, replay held-out sequences through "
+    "tinyio_runtime, and write report.html / report.md. Exit codes as verify."
+)
 
-def register(subparsers: Any) -> None:
-    """Add `deploy` to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "deploy",
-        help="the whole job: checkpoint -> verified phone artifacts + report",
-        description="Load, fuse and fold, export every format (int8 calibrated), verify every "
-        "artifact, profile against the budget, replay held-out sequences through "
-        "tinyio_runtime, and write report.html / report.md. Exit codes as verify.",
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of `deploy`."""
     p.add_argument("checkpoint", nargs="?", help="checkpoint; default: the bundled demo checkpoint")
     p.add_argument("--out", default="artifacts", help="output folder (default: artifacts)")
     p.add_argument("--data", help="held-out RoNIN-layout sequences (default: the bundled synthetic held-out split)")
@@ -40,7 +40,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing --out")
     p.add_argument("--json", action="store_true")
     add_window_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -19,17 +19,18 @@ from ..onnx_file import SAMPLE_RATE_HZ
 from ..util.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
 from .args import add_window_argument, dump_json, int_at_least
 
+NAME = "evaluate"
+HELP = "ATE, RTE, PDE of a checkpoint or exported model on sequences"
+DESCRIPTION = (
+    "Per-sequence and mean ATE, RTE and PDE (RoNIN's definitions and "
+    "trajectory reconstruction) of a .pt checkpoint or an .onnx/.ort file; on "
+    "Android sensor logs, the waypoint metrics per walk and their medians "
+    "(exit 1 if a walk was unreadable and skipped)."
+)
 
-def register(subparsers: Any) -> None:
-    """Add `evaluate` to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "evaluate",
-        help="ATE, RTE, PDE of a checkpoint or exported model on sequences",
-        description="Per-sequence and mean ATE, RTE and PDE (RoNIN's definitions and "
-        "trajectory reconstruction) of a .pt checkpoint or an .onnx/.ort file; on "
-        "Android sensor logs, the waypoint metrics per walk and their medians "
-        "(exit 1 if a walk was unreadable and skipped).",
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of `evaluate`."""
     p.add_argument("model", nargs="?", help="checkpoint or .onnx/.ort (default: the bundled checkpoint)")
     p.add_argument(
         "--data",
@@ -42,7 +43,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--threads", type=int_at_least(1, 1024), default=1)
     p.add_argument("--json", action="store_true")
     add_window_argument(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -108,8 +108,9 @@ def run_on_recordings(args: Any) -> int:
         predict, source, rate = zero_velocity, "zero-velocity baseline", float(SAMPLE_RATE_HZ)
     else:
         try:
-            predict, source, window, rate = predictor_for(args.model, threads=args.threads, step=args.step,
-                                                          window=getattr(args, "window", None))
+            predict, source, window, rate = predictor_for(
+                args.model, threads=args.threads, step=args.step, window=getattr(args, "window", None)
+            )
         except EvaluateInputError as exc:
             raise UsageError(str(exc)) from None
     if args.step < 1:
@@ -125,11 +126,14 @@ def run_on_recordings(args: Any) -> int:
     if args.json:
         print(json.dumps(result, indent=2, default=str))
     else:
-        print(f"{source} on {args.data}: {len(paths)} recordings, windows of {window} every {args.step} at "
-              f"{rate:g} Hz (the runtime's model_features path), {result['elapsed_s']:.0f} s\n")
+        print(
+            f"{source} on {args.data}: {len(paths)} recordings, windows of {window} every {args.step} at "
+            f"{rate:g} Hz (the runtime's model_features path), {result['elapsed_s']:.0f} s\n"
+        )
         print(format_recordings_report(result))
     if result["skipped"]:
-        print(f"tinyio-export: {len(result['skipped'])} of {len(paths)} recordings skipped (unreadable)",
-              file=sys.stderr)
+        print(
+            f"tinyio-export: {len(result['skipped'])} of {len(paths)} recordings skipped (unreadable)", file=sys.stderr
+        )
         return EXIT_CHECK_FAILED
     return EXIT_OK

@@ -1,10 +1,10 @@
 """`tinyio-export export`: every phone format of a checkpoint, checked, with manifest.json."""
+
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-from typing import Any
 
 from ..checkpoint import load_checkpoint
 from ..console import table
@@ -14,31 +14,43 @@ from ..export.mobile import NNAPI_DEPRECATION
 from ..util.errors import EXIT_UNUSABLE
 from .args import add_window_argument, int_at_least
 
+NAME = "export"
+HELP = "export a checkpoint to ONNX, ORT, TorchScript, lite, mobile-EP, int8, fp16, ExecuTorch"
+DESCRIPTION = (
+    "Export the deploy (fused, BatchNorm-free) form of a checkpoint to every phone format into "
+    "--out, check each file against the training-form model, and write manifest.json. "
+    "Exit 0 all written, 1 a check failed, 2 unusable input or a missing tool for a requested format."
+)
 
-def register(subparsers: Any) -> None:
-    """Add `export` to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "export", help="export a checkpoint to ONNX, ORT, TorchScript, lite, mobile-EP, int8, fp16, ExecuTorch",
-        description="Export the deploy (fused, BatchNorm-free) form of a checkpoint to every phone format into "
-                    "--out, check each file against the training-form model, and write manifest.json. "
-                    "Exit 0 all written, 1 a check failed, 2 unusable input or a missing tool for a requested format.",
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of `export`."""
     p.add_argument("checkpoint", nargs="?", help="checkpoint (.pt/.pth); default: the bundled demo checkpoint")
     p.add_argument("--out", required=True, help="output folder (refused if not empty, unless --force)")
-    p.add_argument("--formats", nargs="+", metavar="FORMAT",
-                   help=f"formats to write, names or a comma list: {', '.join(FORMATS)}, all (default: all; "
-                        "executorch is skipped when the package is not installed)")
-    p.add_argument("--calib", metavar="DATA", help="RoNIN-layout sequences for int8 calibration "
-                                                   "(default: the bundled synthetic calibration split)")
-    p.add_argument("--heldout", metavar="DATA", help="RoNIN-layout sequences for int8's ATE criterion "
-                                                     "(default: the bundled synthetic held-out split)")
-    p.add_argument("--latency-runs", type=int_at_least(1), default=300,
-                   help="runs per model when timing int8 (default 300)")
+    p.add_argument(
+        "--formats",
+        nargs="+",
+        metavar="FORMAT",
+        help=f"formats to write, names or a comma list: {', '.join(FORMATS)}, all (default: all; "
+        "executorch is skipped when the package is not installed)",
+    )
+    p.add_argument(
+        "--calib",
+        metavar="DATA",
+        help="RoNIN-layout sequences for int8 calibration (default: the bundled synthetic calibration split)",
+    )
+    p.add_argument(
+        "--heldout",
+        metavar="DATA",
+        help="RoNIN-layout sequences for int8's ATE criterion (default: the bundled synthetic held-out split)",
+    )
+    p.add_argument(
+        "--latency-runs", type=int_at_least(1), default=300, help="runs per model when timing int8 (default 300)"
+    )
     p.add_argument("--force", action="store_true", help="replace a non-empty --out (swapped in at the end)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.add_argument("--json", action="store_true", help="print the manifest as JSON")
     add_window_argument(p)
-    p.set_defaults(func=run)
 
 
 def summary(manifest: dict) -> str:
@@ -46,8 +58,18 @@ def summary(manifest: dict) -> str:
     rows = []
     for a in manifest["artifacts"]:
         check = a["export_check"]
-        rows.append([a["name"], a["path"], a["precision"], a["batch"], f"{a['size_bytes'] / 2**20:.2f}",
-                     f"{check['max_abs_diff']:.2e}", f"{a['tolerance']['max_abs']:g}", "ok"])
+        rows.append(
+            [
+                a["name"],
+                a["path"],
+                a["precision"],
+                a["batch"],
+                f"{a['size_bytes'] / 2**20:.2f}",
+                f"{check['max_abs_diff']:.2e}",
+                f"{a['tolerance']['max_abs']:g}",
+                "ok",
+            ]
+        )
     for f in manifest["failed"]:
         rows.append([f["name"], "-", "", "", "", "", "", f"FAILED ({f.get('kind', 'error')})"])
     for s in manifest["skipped"]:
@@ -59,8 +81,10 @@ def summary(manifest: dict) -> str:
         lines.append(f"{s['name']} skipped: {s['reason']}")
     kit = manifest.get("conformance") or {}
     if kit.get("written"):
-        lines.append(f"conformance kit: {kit['path']}/ ({', '.join(kit['precisions'])}; {kit['windows']} golden "
-                     f"windows, {kit['trajectory_rows']['fp32']}-row stream trajectory; docs/streaming-contract.md)")
+        lines.append(
+            f"conformance kit: {kit['path']}/ ({', '.join(kit['precisions'])}; {kit['windows']} golden "
+            f"windows, {kit['trajectory_rows']['fp32']}-row stream trajectory; docs/streaming-contract.md)"
+        )
     elif kit:
         lines.append(f"conformance kit not written: {kit['reason']}")
     mobile = next((a for a in manifest["artifacts"] if a["name"] == "mobile"), None)
@@ -79,8 +103,10 @@ def summary(manifest: dict) -> str:
     if int8:
         q = int8["quantization"]
         lat = ", ".join(f"{k} {v:.2f} ms" for k, v in q["latency_ms"].items())
-        lines.append(f"int8: {q['activation_type']} activations, {q['calibration_method']} calibration, "
-                     f"ATE {q['ate_change_pct']:+.2f} % ({len(q['excluded_nodes'])} node(s) in float); latency {lat}")
+        lines.append(
+            f"int8: {q['activation_type']} activations, {q['calibration_method']} calibration, "
+            f"ATE {q['ate_change_pct']:+.2f} % ({len(q['excluded_nodes'])} node(s) in float); latency {lat}"
+        )
     return "\n".join(lines)
 
 
@@ -89,8 +115,14 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
         manifest = export_artifacts(
-            checkpoint, args.out, formats=args.formats, calib_dir=args.calib, force=args.force,
-            progress=not args.quiet, heldout_dir=args.heldout, latency_runs=args.latency_runs,
+            checkpoint,
+            args.out,
+            formats=args.formats,
+            calib_dir=args.calib,
+            force=args.force,
+            progress=not args.quiet,
+            heldout_dir=args.heldout,
+            latency_runs=args.latency_runs,
         )
     except ExportInputError as exc:
         print(f"tinyio-export: error: {exc}", file=sys.stderr)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..profile import count_params
@@ -11,18 +10,16 @@ from ..util.errors import EXIT_OK
 from ..writes import guarded_output
 from .args import add_file_output_arguments, dump_json, new_output_file
 
+NAME = "fuse"
+HELP = "write the deploy (fused, BatchNorm-free) checkpoint"
+DESCRIPTION = "Fuse every RepBlock and fold every BatchNorm; write a deploy checkpoint."
 
-def register(subparsers: Any) -> None:
-    """Add `fuse` to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "fuse",
-        help="write the deploy (fused, BatchNorm-free) checkpoint",
-        description="Fuse every RepBlock and fold every BatchNorm; write a deploy checkpoint.",
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of `fuse`."""
     p.add_argument("checkpoint", nargs="?", help="checkpoint; default: the bundled demo checkpoint")
     p.add_argument("--out", required=True, help="output checkpoint path (e.g. deploy.pt)")
     add_file_output_arguments(p)
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -3,22 +3,22 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from ..console import Progress
 from ..data.simulate import check_simulation_size, simulate_dataset
 from ..util.errors import EXIT_OK, UsageError
 from .args import dump_json, finite_float, int_at_least, output_folder
 
+NAME = "simulate"
+HELP = "write synthetic phone IMU sequences in RoNIN's layout"
+DESCRIPTION = (
+    "Simulate pedestrians carrying a phone (hand, pocket, bag) and write "
+    "RoNIN-layout sequence folders (data.hdf5 + info.json)."
+)
 
-def register(subparsers: Any) -> None:
-    """Add `simulate` to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "simulate",
-        help="write synthetic phone IMU sequences in RoNIN's layout",
-        description="Simulate pedestrians carrying a phone (hand, pocket, bag) and write "
-        "RoNIN-layout sequence folders (data.hdf5 + info.json).",
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of `simulate`."""
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--sequences", type=int_at_least(1), default=10, help="number of sequences (default 10)")
     p.add_argument(
@@ -30,7 +30,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seed", type=int_at_least(0), default=0, help="non-negative seed (default 0)")
     p.add_argument("--force", action="store_true", help="write into a non-empty --out")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,15 +14,16 @@ from ..train import TrainSettings, train
 from ..util.errors import EXIT_OK, UsageError
 from .args import dump_json, finite_float, int_at_least, output_file
 
+NAME = "train"
+HELP = "train or fine-tune TinyIO / R-ResNet on RoNIN-layout data and phone logs"
+DESCRIPTION = (
+    "Adam, MSE, ReduceLROnPlateau; stops when the learning rate falls below 1e-6 "
+    "or at --epochs. Resumable (--resume) and deterministic for a seed on CPU."
+)
 
-def register(subparsers: Any) -> None:
-    """Add `train` to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "train",
-        help="train or fine-tune TinyIO / R-ResNet on RoNIN-layout data and phone logs",
-        description="Adam, MSE, ReduceLROnPlateau; stops when the learning rate falls below 1e-6 "
-        "or at --epochs. Resumable (--resume) and deterministic for a seed on CPU.",
-    )
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of `train`."""
     p.add_argument(
         "--data",
         required=True,
@@ -51,7 +52,6 @@ def register(subparsers: Any) -> None:
     p.add_argument("--resume", action="store_true", help="continue from <out>.resume")
     p.add_argument("--force", action="store_true", help="overwrite --out")
     p.add_argument("--json", action="store_true")
-    p.set_defaults(func=run)
 
 
 def load_sources(paths: list[str]) -> Any:

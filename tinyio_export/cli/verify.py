@@ -1,6 +1,8 @@
 """`tinyio-export verify`: parity, hashes and budget of every artifact in an export folder; made for CI."""
+
 from __future__ import annotations
 
+import argparse
 from typing import Any
 
 from ..checkpoint import load_checkpoint
@@ -18,15 +20,22 @@ def run(args: Any) -> int:
             output_file(path, flag, parent_made=True)  # a directory is refused before the checks run, not after
     checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
-        report = verify(checkpoint, args.artifact_dir, data=args.data, budget=args.budget,
-                        windows=args.windows, trajectory_seconds=args.seconds, threads=args.threads,
-                        progress=not args.json, require=args.require)
+        report = verify(
+            checkpoint,
+            args.artifact_dir,
+            data=args.data,
+            budget=args.budget,
+            windows=args.windows,
+            trajectory_seconds=args.seconds,
+            threads=args.threads,
+            progress=not args.json,
+            require=args.require,
+        )
     except VerifyInputError as exc:
         raise UsageError(str(exc)) from None
     if args.junit:
         report.to_junit(args.junit)
     if args.report:
-
         atomic_write_text(args.report, report.to_markdown())
     if args.json:
         print(report.to_json())
@@ -35,14 +44,18 @@ def run(args: Any) -> int:
     return EXIT_OK if report.passed else EXIT_CHECK_FAILED
 
 
-def register(subparsers: Any) -> None:
-    """Add `verify` to the `tinyio-export` parser."""
-    p = subparsers.add_parser(
-        "verify", help="parity (tensors, trajectories), file hashes and budget of every exported artifact",
-        description="Run every artifact of an export folder in its own runtime and compare it with the checkpoint: "
-                    "sha256 against the manifest, velocities on real windows and edge cases (float32 and float64 "
-                    "references), ATE/RTE/PDE of reconstructed trajectories, and the deploy model's budget. "
-                    "Exit 0 all passed, 1 a check failed, 2 unusable input.")
+NAME = "verify"
+HELP = "parity (tensors, trajectories), file hashes and budget of every exported artifact"
+DESCRIPTION = (
+    "Run every artifact of an export folder in its own runtime and compare it with the checkpoint: "
+    "sha256 against the manifest, velocities on real windows and edge cases (float32 and float64 "
+    "references), ATE/RTE/PDE of reconstructed trajectories, and the deploy model's budget. "
+    "Exit 0 all passed, 1 a check failed, 2 unusable input."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The arguments of `verify`."""
     p.add_argument("checkpoint", help="the checkpoint the artifacts were exported from (.pt/.pth)")
     p.add_argument("artifact_dir", help="the export folder (holds manifest.json)")
     p.add_argument("--data", help="RoNIN-layout sequences (default: the bundled synthetic held-out sequences)")
@@ -50,15 +63,22 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--windows", type=int_at_least(1), default=256, help="real windows in the tensor check (default 256)"
     )
-    p.add_argument("--seconds", type=finite_float(0.0, inclusive_low=True), default=180.0,
-                   help="seconds of data per artifact in the trajectory check")
-    p.add_argument("--threads", type=int_at_least(1, 1024), default=1,
-                   help="torch threads (1 is fastest on a shared 2-core CPU)")
-    p.add_argument("--require", metavar="FORMATS",
-                   help="formats the folder must hold, a comma list, 'all' or 'none' (default: every format the "
-                        f"exporter always writes: {','.join(DEFAULT_REQUIRED)})")
+    p.add_argument(
+        "--seconds",
+        type=finite_float(0.0, inclusive_low=True),
+        default=180.0,
+        help="seconds of data per artifact in the trajectory check",
+    )
+    p.add_argument(
+        "--threads", type=int_at_least(1, 1024), default=1, help="torch threads (1 is fastest on a shared 2-core CPU)"
+    )
+    p.add_argument(
+        "--require",
+        metavar="FORMATS",
+        help="formats the folder must hold, a comma list, 'all' or 'none' (default: every format the "
+        f"exporter always writes: {','.join(DEFAULT_REQUIRED)})",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--junit", metavar="FILE", help="write a JUnit XML file (for CI test reporters)")
     p.add_argument("--report", metavar="FILE.md", help="write a Markdown report")
     add_window_argument(p)
-    p.set_defaults(func=run)
