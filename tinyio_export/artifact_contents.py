@@ -10,6 +10,10 @@ put in the wrong slot fails even when the manifest was edited to match it: the f
 * ORT format (`.ort`): the input's dims and type and the metadata, from an ONNX Runtime session;
 * TorchScript / lite (`.pt`, `.ptl`, zip archives): the `tinyio.json` extra file and the storage types the
   archive's pickles name (read as bytes, never unpickled);
+* Core ML (`.mlpackage`, a directory): the spec read without compiling it (`util.mlpackage`, any OS): model
+  type, the input's and output's names, shapes and types, precision (float16 conv/linear weights: fp16), the
+  conv ranks, the op types, the `tinyio.*` user-defined metadata; given the checkpoint's deploy weights, the
+  package's conv/linear tensors against them;
 * ExecuTorch (`.pte`): not read (reported as such).
 """
 from __future__ import annotations
@@ -19,17 +23,25 @@ import zipfile
 from pathlib import Path
 from typing import Any, Mapping
 
+from .onnx_file import INPUT_NAME, OUTPUT_NAME
+from .util import mlpackage
 from .util.runs import ort_session
 
 _QUANT_OPS = {"QuantizeLinear", "DequantizeLinear", "DynamicQuantizeLinear"}
 _INT8_TYPES = ("INT8", "UINT8")
 # what each slot's file must be, beyond precision and batch (the manifest's table): graph forms in docs/export.md
-SLOT_CONV_DIMS = {"mobile": {2}, "fp16": {1}, "int8": {2}}
+SLOT_CONV_DIMS = {"mobile": {2}, "fp16": {1}, "int8": {2}, "coreml": {2}, "coreml-fp16": {2}}
 
 
-def read_contents(path: str | Path, runtime: str) -> dict[str, Any]:
-    """The facts of one artifact file: precision, batch ('dynamic' or an int), channels, window, conv_dims, metadata."""
+def read_contents(path: str | Path, runtime: str, *, config: Any = None,
+                  weights: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The facts of one artifact file: precision, batch ('dynamic' or an int), channels, window, conv_dims, metadata.
+
+    A Core ML package is also held to the I/O contract of `config` (when given) and its weights compared with
+    `weights` (`util.mlpackage.reference_weights` of the deploy model, when given): `problems` lists what differs."""
     path = Path(path)
+    if runtime == "coreml":
+        return _mlpackage_contents(path, config, weights)
     if runtime == "onnxruntime" and path.suffix == ".onnx":
         return _onnx_contents(path)
     if runtime == "onnxruntime":
@@ -95,6 +107,28 @@ def _ort_contents(path: Path) -> dict[str, Any]:
             "precision": meta.get("tinyio.precision", precision), **_shape_facts(dims), "metadata": meta}
 
 
+def _mlpackage_contents(path: Path, config: Any, weights: Mapping[str, Any] | None) -> dict[str, Any]:
+    facts = mlpackage.read_package(path)
+    precision = mlpackage.precision_of(facts)
+    inp = facts["inputs"][0] if facts["inputs"] else {}
+    problems = []
+    if config is not None:
+        problems += mlpackage.contract_problems(facts, input_name=INPUT_NAME, output_name=OUTPUT_NAME,
+                                                channels=config.in_channels, window=config.window,
+                                                out_dim=config.out_dim)
+    comparison = None
+    if weights is not None:
+        comparison = mlpackage.compare_weights(facts["weights"], weights, precision)
+        problems += mlpackage.weight_problems(comparison)
+        comparison = {k: (v[:5] if isinstance(v, list) else v) for k, v in comparison.items()}
+    meta = {k: v for k, v in facts["metadata"]["user_defined"].items() if k.startswith("tinyio.")}
+    return {"read": True, "precision": precision, "model_type": facts["model_type"],
+            "input_type": inp.get("type"), **_shape_facts(list(inp.get("shape") or [])),
+            "outputs": facts["outputs"], "conv_dims": facts["conv_dims"], "ops": facts["ops"],
+            "weights": comparison if comparison is not None else "not compared (no model given)",
+            "problems": problems, "metadata": meta}
+
+
 def _torch_archive_contents(path: Path) -> dict[str, Any]:
     with zipfile.ZipFile(path) as archive:
         names = archive.namelist()
@@ -120,7 +154,7 @@ def identity_problems(entry: Mapping[str, Any], slot: Mapping[str, Any] | None, 
     """Every way the file differs from its manifest entry, its slot, and the checkpoint's config (empty: none)."""
     if not contents.get("read"):
         return []
-    problems = []
+    problems = list(contents.get("problems") or [])  # what the reader itself found (a package's contract, weights)
     name = entry.get("name")
     want_precision = (slot or {}).get("precision", entry.get("precision"))
     for label, value in (("the manifest", entry.get("precision")), (f"the {name} slot", want_precision)):

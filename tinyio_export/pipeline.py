@@ -26,7 +26,7 @@ from .nets import RResNet
 from .profile import profile_model
 from .quantize import default_ate_fn
 from .report import plot_cdf, plot_int8_layers, plot_trajectory, write_report
-from .util.runners import load_runner
+from .util.runners import cannot_run_here, load_runner
 from .verify import verify
 from .writes import guarded_output
 
@@ -219,7 +219,8 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     step_seconds = 10 / 200.0
     with step("latency, batch 1, one thread") as note:
         ref_predict = torch_predictor(ckpt.model)
-        runners = {e["name"]: load_runner(e, out) for e in manifest["artifacts"]}
+        runners = {e["name"]: load_runner(e, out) for e in manifest["artifacts"]
+                   if cannot_run_here(e.get("runtime")) is None}  # Core ML runs on Apple platforms only
         latencies = interleaved_latency_ms({**runners, REFERENCE_RUNNER: ref_predict}, x1)
         ref_latency = latencies.pop(REFERENCE_RUNNER)
     done(note, "latency")

@@ -46,8 +46,10 @@ def summary(manifest: dict) -> str:
     rows = []
     for a in manifest["artifacts"]:
         check = a["export_check"]
+        ran = "max_abs_diff" in check  # a Core ML package off macOS: checked statically, not run
         rows.append([a["name"], a["path"], a["precision"], a["batch"], f"{a['size_bytes'] / 2**20:.2f}",
-                     f"{check['max_abs_diff']:.2e}", f"{a['tolerance']['max_abs']:g}", "ok"])
+                     f"{check['max_abs_diff']:.2e}" if ran else "not run", f"{a['tolerance']['max_abs']:g}",
+                     "ok" if ran else "ok (not run: see below)"])
     for f in manifest["failed"]:
         rows.append([f["name"], "-", "", "", "", "", "", f"FAILED ({f.get('kind', 'error')})"])
     for s in manifest["skipped"]:
@@ -57,6 +59,10 @@ def summary(manifest: dict) -> str:
         lines.append(f"{f['name']}: {f['error']}")
     for s in manifest["skipped"]:
         lines.append(f"{s['name']} skipped: {s['reason']}")
+    for a in manifest["artifacts"]:
+        prediction = a["export_check"].get("prediction") or {}
+        if prediction.get("status") == "skipped":
+            lines.append(f"{a['name']}: contract, ops and weights checked; prediction {prediction['reason']}")
     kit = manifest.get("conformance") or {}
     if kit.get("written"):
         lines.append(f"conformance kit: {kit['path']}/ ({', '.join(kit['precisions'])}; {kit['windows']} golden "

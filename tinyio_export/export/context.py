@@ -13,6 +13,7 @@ from ..data.check_windows import NoUsableWindows, edge_case_windows, select_wind
 from ..onnx_file import build_metadata
 from ..quantize import calibration_windows
 from ..util.errors import ToolMissing, first_line
+from ..util.files import remove_artifact
 from ..util.runners import load_runner
 from ..util.runs import run_torch
 from ..verify_rules import FIXED
@@ -198,6 +199,6 @@ class ExportContext:
             entry = {"name": name, "error": str(exc) if kind != "error" else first_line(exc, limit=400), "kind": kind}
             entry.update(getattr(exc, "details", {}))
             self.manifest["failed"].append(entry)
-            self.path(name).unlink(missing_ok=True)
+            remove_artifact(self.path(name))  # a file, or a package directory
             if self.progress:
                 console.info(f"  {name} failed: {entry['error']}")

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 from ..forms import CPU, CPU_CONV1D, CPU_INT8, MOBILE, PLAIN, GraphForm
+from .coreml import coreml_version, write_coreml, write_coreml_fp16
 from .executorch import executorch_version, write_executorch
 from .fp16 import write_fp16
 from .int8 import write_int8
@@ -70,6 +71,12 @@ FORMATS: dict[str, Format] = {f.name: f for f in (
            purpose="ONNX Runtime on fp16-capable ARM CPUs / GPU EPs"),
     Format("executorch", ".pte", "pte", "executorch", "fp32", 1, MOBILE, write_executorch, required=False,
            tool=executorch_version, purpose="ExecuTorch with the XNNPACK delegate (the `executorch` extra)"),
+    Format("coreml", ".mlpackage", "mlpackage", "coreml", "fp32", 1, MOBILE, write_coreml, required=False,
+           tool=coreml_version, purpose="Core ML, ML Program with float32 compute (the `coreml` extra; predicts on "
+                                        "Apple platforms only)"),
+    Format("coreml-fp16", ".fp16.mlpackage", "mlpackage", "coreml", "fp16", 1, MOBILE, write_coreml_fp16,
+           required=False, tool=coreml_version, purpose="Core ML, ML Program with float16 compute (the `coreml` "
+                                                        "extra; the Neural Engine's precision)"),
 )}
 DEFAULT_REQUIRED = tuple(name for name, f in FORMATS.items() if f.required)
 

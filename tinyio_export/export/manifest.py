@@ -24,7 +24,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .._version import __version__
-from ..util.files import atomic_write, file_sha256
+from ..util.files import artifact_sha256, artifact_size, atomic_write, file_sha256, within_artifact
 
 SCHEMA = 1
 MANIFEST_NAME = "manifest.json"
@@ -93,23 +93,25 @@ def artifact_entry(name: str, directory: Path, *, fixed: Mapping[str, Any], runt
                    tolerance: Mapping[str, Any], check: Mapping[str, Any], opset: int | None = None,
                    **extra: Any) -> dict[str, Any]:
     """One `artifacts` entry: the format's `fixed` fields (`formats.slot`: path, format, runtime, precision, batch),
-    then the file's size and sha256 read from the written file, its tolerance, check and format-specific fields."""
+    then the file's size and sha256 read from the written file (a package directory: `util.files.tree_sha256`),
+    its tolerance, check and format-specific fields."""
     path = directory / fixed["path"]
     entry: dict[str, Any] = {"name": name, **fixed, "runtime_version": runtime_version}
     if opset is not None:
         entry["opset"] = opset
-    entry.update(size_bytes=path.stat().st_size, sha256=file_sha256(path), tolerance=dict(tolerance),
+    entry.update(size_bytes=artifact_size(path), sha256=artifact_sha256(path), tolerance=dict(tolerance),
                  export_check=dict(check))
     entry.update(extra)
     return entry
 
 
 def folder_files(directory: Path, manifest: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Every file in `directory` besides the manifest and the artifacts, hashed (verify checks them too)."""
+    """Every file in `directory` besides the manifest and the artifacts (a package's files are its artifact's),
+    hashed (verify checks them too)."""
     artifacts = {a["path"] for a in manifest.get("artifacts", [])} | {MANIFEST_NAME}
     files = sorted(p for p in Path(directory).rglob("*") if p.is_file())
     return [{"path": p.relative_to(directory).as_posix(), "sha256": file_sha256(p), "size_bytes": p.stat().st_size}
-            for p in files if p.relative_to(directory).as_posix() not in artifacts]
+            for p in files if not within_artifact(p.relative_to(directory).as_posix(), artifacts)]
 
 
 def new_manifest(source: Mapping[str, Any], reference: Mapping[str, Any]) -> dict[str, Any]:

@@ -2,7 +2,8 @@
 
 `load_runner(entry, directory)(x)` takes windows ``(N, 6, window)`` float32 and returns ``(N, 2)`` float32.
 ONNX-family files (.onnx, .ort) run on an ONNX Runtime CPU session with one thread; TorchScript on
-torch.jit.load; the lite-interpreter file on torch.jit.mobile; ExecuTorch on executorch.runtime.
+torch.jit.load; the lite-interpreter file on torch.jit.mobile; ExecuTorch on executorch.runtime; a Core ML
+package (a directory) on coremltools' `MLModel.predict`, on macOS only (`cannot_run_here` says why not elsewhere).
 Fixed-batch files are fed in chunks of their batch (the last chunk zero-padded).
 """
 from __future__ import annotations
@@ -13,6 +14,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from .files import artifact_exists
+from .mlpackage import can_predict
 from .runs import ort_session
 
 Runner = Callable[[np.ndarray], np.ndarray]
@@ -97,11 +100,34 @@ def executorch_runner(path: Path, batch: int | None = 1) -> Runner:  # pragma: n
     return _chunked(call, batch or 1)
 
 
+def coreml_runner(path: Path, batch: int | None = 1) -> Runner:
+    """`MLModel.predict` on the CPU (CPU_ONLY: float32 ops stay float32, as the fp32 bound assumes); macOS only."""
+    why = can_predict()
+    if why is not None:
+        raise RuntimeError(f"cannot run {Path(path).name} here: {why}")
+    import coremltools as ct  # pragma: no cover - macOS
+
+    model = ct.models.MLModel(str(path), compute_units=ct.ComputeUnit.CPU_ONLY)  # pragma: no cover
+    input_name = model.get_spec().description.input[0].name  # pragma: no cover
+    output_name = model.get_spec().description.output[0].name  # pragma: no cover
+
+    def call(chunk: np.ndarray) -> np.ndarray:  # pragma: no cover - macOS
+        return np.asarray(model.predict({input_name: chunk})[output_name])
+
+    return _chunked(call, batch or 1)  # pragma: no cover
+
+
+def cannot_run_here(runtime: str | None) -> str | None:
+    """Why artifacts of `runtime` cannot run on this machine (Core ML off macOS), or None when they can."""
+    return can_predict() if runtime == "coreml" else None
+
+
 _RUNTIMES: dict[str, Callable[..., Runner]] = {
     "onnxruntime": lambda path, batch: onnxruntime_runner(path),
     "torch.jit": torchscript_runner,
     "torch.lite": lite_runner,
     "executorch": executorch_runner,
+    "coreml": coreml_runner,
 }
 
 
@@ -111,7 +137,7 @@ def load_runner(artifact_entry: Mapping[str, Any], directory: str | Path) -> Run
     if runtime not in _RUNTIMES:
         raise ValueError(f"artifact {artifact_entry.get('name')!r}: unknown runtime {runtime!r}")
     path = Path(directory) / artifact_entry["path"]
-    if not path.is_file():
+    if not artifact_exists(path):
         raise FileNotFoundError(f"artifact {artifact_entry.get('name')!r}: no such file {path}")
     batch = artifact_entry.get("batch")
     return _RUNTIMES[runtime](path, batch if isinstance(batch, int) else None)

@@ -16,7 +16,7 @@ from ..export.formats import slot as slot_of
 from ..nets import config_to_dict
 from ..profile import profile_model
 from ..util.errors import change_pct, first_line
-from ..util.files import file_sha256
+from ..util.files import artifact_exists, artifact_sha256, artifact_size
 from ..util.runs import run_torch
 from ..verify_rules import effective_bounds, int8_error_figures, typical_speed
 from .results import BudgetResult, Check
@@ -85,11 +85,12 @@ def _norm(value: Any) -> Any:
 
 
 def file_check(entry: Mapping[str, Any], directory: Path) -> Check:
+    """The artifact exists and has the manifest's sha256 (a package directory: one hash over all its files)."""
     path = directory / entry["path"]
-    if not path.is_file():
+    if not artifact_exists(path):
         return Check("file", "failed", f"artifact file missing: {path}", {"path": str(path)})
-    sha = file_sha256(path)
-    size = path.stat().st_size
+    sha = artifact_sha256(path)
+    size = artifact_size(path)
     details = {"path": str(path), "sha256": sha, "manifest_sha256": entry["sha256"], "size_bytes": size,
                "manifest_size_bytes": entry.get("size_bytes")}
     if sha != entry["sha256"]:
@@ -243,20 +244,24 @@ def budget_check(ckpt: Any, budget: Any) -> BudgetResult:
                         checks=check_budget(profile, b))
 
 
-def contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any]) -> Check:
+def contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any],
+                   weights: Callable[[], Mapping[str, Any]] | None = None) -> Check:
     """Precision, input shape and graph form read from the file, against its manifest entry and its slot.
 
     The slot is the exporter's for the manifest's architecture (`source_checkpoint.arch`, else the
     checkpoint's), file name included: `rresnet.*` in a TinyIO manifest, or `tinyio.*` in an R-ResNet one, fails.
+    A Core ML package is also held to the I/O contract and its weights to `weights()` (the checkpoint's deploy
+    model's, `util.mlpackage.reference_weights`), what Linux can check of it.
     """
 
     path = directory / entry["path"]
-    if not path.is_file():
+    if not artifact_exists(path):
         return Check("contents", "skipped", "not read: artifact file missing")
     arch = manifest["source_checkpoint"].get("arch") or config.arch
     slot, problems = _slot_problems(entry, arch)
     try:
-        facts = read_contents(path, entry["runtime"])
+        reference = weights() if weights is not None and entry["runtime"] == "coreml" else None
+        facts = read_contents(path, entry["runtime"], config=config, weights=reference)
     except Exception as exc:  # not the format it claims to be
         return Check("contents", "failed", f"cannot read {path.name} as {entry['format']}: {first_line(exc)}")
     problems += identity_problems(entry, slot, facts, config, manifest["source_checkpoint"].get("sha256"))
@@ -266,7 +271,12 @@ def contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manif
     if not facts.get("read"):
         return Check("contents", "skipped", facts.get("reason", "not read"), details)
     shape = f"batch {facts.get('batch', '?')}, window {facts.get('window', '?')}"
-    return Check("contents", "passed", f"{facts['precision']}, {shape} as the slot and the manifest say", details)
+    message = f"{facts['precision']}, {shape} as the slot and the manifest say"
+    if isinstance(facts.get("weights"), dict):
+        w = facts["weights"]
+        message += (f"; I/O contract, {sum(facts['ops'].values())} ops; {w['compared']} weight tensors as the "
+                    f"checkpoint's deploy model's ({w['rule']}; max |dw| {w['max_abs_diff']:.2g})")
+    return Check("contents", "passed", message, details)
 
 
 def _slot_problems(entry: Mapping[str, Any], arch: str) -> tuple[dict[str, Any] | None, list[str]]:

@@ -13,7 +13,9 @@ from ..data.bundled import bundled_sequences_dir
 from ..data.check_windows import WINDOW_STEP, NoUsableWindows, crop_sequences, edge_case_windows, select_windows
 from ..evaluate import evaluate_sequences, torch_predictor
 from ..util.errors import first_line
-from ..util.runners import load_runner
+from ..util.files import artifact_exists
+from ..util.mlpackage import reference_weights
+from ..util.runners import cannot_run_here, load_runner
 from .checks import (
     Recorder,
     budget_check,
@@ -143,6 +145,13 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
 
     wanted = set(names) if names is not None else None
     results: list[ArtifactResult] = []
+    deploy_weights: dict[str, Any] = {}
+
+    def weights() -> dict[str, Any]:  # the deploy model's conv/linear tensors, for the Core ML packages' contents
+        if not deploy_weights:
+            deploy_weights.update(reference_weights(ckpt.deploy_model()))
+        return deploy_weights
+
     for entry in manifest["artifacts"]:
         if wanted is not None and entry["name"] not in wanted:
             continue
@@ -153,9 +162,13 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
             file_result = res.checks[-1]
             if file_result.details.get("size_bytes") is not None:
                 res.size_bytes = file_result.details["size_bytes"]
-            res.checks.append(timed(lambda: contents_check(entry, directory, config, manifest)))
+            res.checks.append(timed(lambda: contents_check(entry, directory, config, manifest, weights)))
             runner = None
-            if (directory / entry["path"]).is_file():
+            not_here = cannot_run_here(entry["runtime"])
+            if not_here is not None:  # named as not run, never passed: it runs where the runtime does
+                res.checks += [Check(name, "skipped", f"not run here: {not_here}", {"not_run_here": not_here})
+                               for name in ("tensors", "trajectories")]
+            elif artifact_exists(directory / entry["path"]):
                 try:
                     runner = load_runner(entry, directory)
                 except Exception as exc:  # a corrupt file, a runtime that cannot load it
@@ -169,7 +182,7 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
                     entry, runner, x_real, x_edge, edge_names, ref))))
                 res.checks.append(timed(lambda: guarded("trajectories", lambda: trajectory_check(
                     entry, runner, traj_seqs, ref_traj, window))))
-            else:
+            elif not_here is None:
                 res.checks.append(Check("trajectories", "skipped", "not run: artifact could not be loaded"))
             note["detail"] = (
                 "ok" if res.passed else "FAILED: " + "; ".join(c.name for c in res.checks if c.status == "failed")

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
 from ..export.formats import DEFAULT_REQUIRED, parse_formats
-from ..util.files import file_sha256
+from ..util.files import file_sha256, within_artifact
 from ..verify_rules import PRECISIONS, tolerance_problems
 from .results import ArtifactResult, Check
 
@@ -87,6 +87,14 @@ def _manifest_problems(m: Any, directory: Path) -> list[str]:
 
 # an unexpected file with one of these suffixes is a model (or builds a runtime) that no check has seen: a failure
 MODEL_SUFFIXES = (".onnx", ".ort", ".pt", ".pth", ".ptl", ".pte", ".tflite", ".mlmodel", ".config")
+PACKAGE_SUFFIXES = (".mlpackage", ".mlmodelc")  # a model that is a directory: every file inside is part of a model
+
+
+def is_model_file(rel: str) -> bool:
+    """Whether the relative path `rel` is a model file, or a file inside a model package directory."""
+    parts = Path(rel).parts
+    return Path(rel).suffix.lower() in MODEL_SUFFIXES or any(
+        Path(p).suffix.lower() in PACKAGE_SUFFIXES for p in parts[:-1])
 
 
 def unexported_result(item: Mapping[str, Any], status: str, message: str) -> ArtifactResult:
@@ -126,7 +134,8 @@ def required_results(manifest: Mapping[str, Any], require: Sequence[str]) -> lis
 
 
 def folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResult:
-    """Every file in the folder is the manifest, an artifact, or one of its hashed `files`; others are named."""
+    """Every file in the folder is the manifest, an artifact (or inside a package artifact), or one of its hashed
+    `files`; others are named."""
 
     known = {MANIFEST_NAME} | {a["path"] for a in manifest["artifacts"]}
     problems, warnings, checked = [], [], []
@@ -141,8 +150,9 @@ def folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResul
         else:
             checked.append(item["path"])
     unexpected = sorted(p.relative_to(directory).as_posix() for p in directory.rglob("*")
-                        if (p.is_file() or p.is_symlink()) and p.relative_to(directory).as_posix() not in known)
-    models = [u for u in unexpected if Path(u).suffix.lower() in MODEL_SUFFIXES]
+                        if (p.is_file() or p.is_symlink()) and not within_artifact(p.relative_to(directory).as_posix(),
+                                                                                    known))
+    models = [u for u in unexpected if is_model_file(u)]
     others = [u for u in unexpected if u not in models]
     if models:
         problems.append(f"unexpected model file(s) the manifest does not hash: {', '.join(models[:8])}")

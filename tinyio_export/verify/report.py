@@ -33,7 +33,7 @@ def _verdict(art: "ArtifactResult") -> str:
     if art.status == "skipped":
         return "skipped"
     if art.passed:
-        return "pass"
+        return f"pass; not run: {', '.join(art.not_run)}" if art.not_run else "pass"
     return "FAIL: " + ", ".join(c.name for c in art.checks if c.status == "failed")
 
 
@@ -88,12 +88,17 @@ def terminal(report: "VerifyReport") -> str:
     if report.budget is not None:
         lines += ["", f"budget of the deploy model ({report.budget.budget_file})", "",
                   table(["metric", "value", "limit", "ratio", "verdict"], budget_rows(report))]
-    failures = report.failures()
+    failures, not_run = report.failures(), report.not_run()
     lines.append("")
     lines += [f"WARNING: {w}" for w in report.warnings()]
+    if not_run:
+        lines.append(f"NOT RUN ({len(not_run)} check{'s' if len(not_run) != 1 else ''}, not counted as passed):")
+        lines += [f"  - {line}" for line in not_run]
     if failures:
         lines.append(f"FAILED ({len(failures)} check{'s' if len(failures) != 1 else ''}):")
         lines += [f"  - {f}" for f in failures]
+    elif not_run:
+        lines.append(f"PASSED: every check that ran; {len(not_run)} not run (listed above) ({report.seconds:.1f} s)")
     else:
         lines.append(f"PASSED: every check ({report.seconds:.1f} s)")
     return "\n".join(lines)
@@ -117,6 +122,9 @@ def markdown(report: "VerifyReport") -> str:
         out += ["## Warnings", ""] + [f"- {w}" for w in report.warnings()] + [""]
     if failures:
         out += ["## Failures", ""] + [f"- `{f.split(':', 1)[0]}`:{f.split(':', 1)[1]}" for f in failures] + [""]
+    if report.not_run():
+        out += ["## Not run (not counted as passed)", ""] + [
+            f"- `{line.split(':', 1)[0]}`:{line.split(':', 1)[1]}" for line in report.not_run()] + [""]
     out += ["## Per check", ""]
     for art in report.artifacts:
         for c in art.checks:

@@ -55,13 +55,18 @@ class ArtifactResult:
             return "failed"
         return "skipped" if self.checks and all(c.status == "skipped" for c in self.checks) else "passed"
 
+    @property
+    def not_run(self) -> list[str]:
+        """The checks that were skipped (not run, or not readable here): named, never counted as passed."""
+        return [c.name for c in self.checks if c.status == "skipped"]
+
     def check(self, name: str) -> Check | None:
         return next((c for c in self.checks if c.name == name), None)
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, "format": self.format, "precision": self.precision, "runtime": self.runtime,
                 "path": self.path, "size_bytes": self.size_bytes, "status": self.status, "passed": self.passed,
-                "checks": [c.to_dict() for c in self.checks]}
+                "not_run": self.not_run, "checks": [c.to_dict() for c in self.checks]}
 
 
 @dataclass
@@ -106,6 +111,12 @@ class VerifyReport:
         return [f"{art.name} {c.name}: {w}" for art in self.artifacts for c in art.checks
                 for w in c.details.get("warnings", []) or []]
 
+    def not_run(self) -> list[str]:
+        """One line per skipped check ('where: why'): what this run did not check (e.g. a Core ML package's
+        prediction off macOS, a skipped format's export)."""
+        return [f"{art.name} {c.name}: {c.message}" for art in self.artifacts for c in art.checks
+                if c.status == "skipped"]
+
     def failures(self) -> list[str]:
         """One line per failed check: 'where: what'."""
         lines = [f"checkpoint: {self.source.message}"] if not self.source.passed else []
@@ -126,7 +137,8 @@ class VerifyReport:
             "source": self.source.to_dict(), "reference": _plain(self.reference), "inputs": _plain(self.inputs),
             "artifacts": [a.to_dict() for a in self.artifacts],
             "budget": self.budget.to_dict() if self.budget is not None else None,
-            "failures": self.failures(), "warnings": self.warnings(), "seconds": round(self.seconds, 3),
+            "failures": self.failures(), "warnings": self.warnings(), "not_run": self.not_run(),
+            "seconds": round(self.seconds, 3),
         }
 
     def to_json(self, indent: int | None = 2) -> str:
