@@ -81,15 +81,16 @@ def test_every_format_is_written_and_listed(exported):
     root, ckpt, data, out, manifest = exported
     names = [a["name"] for a in manifest["artifacts"]]
     expected = ["onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16"]
-    try:
-        import executorch  # noqa: F401
-
-        expected.append("executorch")  # installed: the .pte is written and checked like the others
-        assert manifest["skipped"] == []
-    except ImportError:
-        assert manifest["skipped"] == [{"name": "executorch", "reason": manifest["skipped"][0]["reason"],
-                                        "requested_explicitly": False}]
-        assert "executorch is not installed" in manifest["skipped"][0]["reason"]
+    skipped = {s["name"]: s for s in manifest["skipped"]}
+    for package, formats in (("executorch", ["executorch"]), ("coremltools", ["coreml", "coreml-fp16"])):
+        try:
+            __import__(package)
+            expected += formats  # installed: written and checked like the others
+            assert not set(formats) & set(skipped)
+        except ImportError:  # an optional extra: skipped, named, never a failure
+            for name in formats:
+                assert skipped[name] == {"name": name, "reason": skipped[name]["reason"], "requested_explicitly": False}
+                assert f"{package} is not installed" in skipped[name]["reason"]
     assert names == expected, manifest["failed"]
     assert manifest["failed"] == [] and exit_code(manifest) == 0
     assert read_manifest(out) == json.loads(json.dumps(manifest))
@@ -98,11 +99,14 @@ def test_every_format_is_written_and_listed(exported):
         "config"
     ] == config_to_dict(SMALL)
     assert manifest["reference_inputs"]["count"] == 64 and manifest["reference_inputs"]["data_windows"] == 32
-    from tinyio_export.util.files import file_sha256
+    from tinyio_export.util.files import artifact_sha256, artifact_size, file_sha256
 
     for a in manifest["artifacts"]:
         path = out / a["path"]
-        assert path.is_file() and a["sha256"] == file_sha256(path) and a["size_bytes"] == path.stat().st_size
+        if a["format"] == "mlpackage":  # a directory: one hash over its files
+            assert path.is_dir() and a["sha256"] == artifact_sha256(path) and a["size_bytes"] == artifact_size(path)
+        else:
+            assert path.is_file() and a["sha256"] == file_sha256(path) and a["size_bytes"] == path.stat().st_size
         for key in ("format", "runtime", "runtime_version", "precision", "batch", "tolerance", "export_check"):
             assert key in a, (a["name"], key)
         assert {k: a[k] for k in ("path", "format", "runtime", "precision", "batch")} == slot(a["name"], "tinyio")
@@ -122,7 +126,8 @@ def test_file_names_follow_the_architecture():
     names = {name: artifact_path(name, "tinyio") for name in ARTIFACTS}
     assert names == {"onnx": "tinyio.onnx", "ort": "tinyio.ort", "torchscript": "tinyio.pt", "lite": "tinyio.ptl",
                      "mobile": "tinyio.mobile.onnx", "int8": "tinyio.int8.onnx", "fp16": "tinyio.fp16.onnx",
-                     "executorch": "tinyio.pte"}
+                     "executorch": "tinyio.pte", "coreml": "tinyio.mlpackage",
+                     "coreml-fp16": "tinyio.fp16.mlpackage"}
     assert {name: artifact_path(name, "r-resnet") for name in ARTIFACTS} == {
         name: "rresnet" + path[len("tinyio"):] for name, path in names.items()}
     assert operator_config_path("tinyio") == "tinyio.required_operators.config"

@@ -5,6 +5,7 @@ copies the folder (or the part of it it needs) before tampering.
 """
 import json
 import shutil
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -118,9 +119,16 @@ def test_clean_export_passes_every_check(exported, heldout):
         assert [c.name for c in art.checks] == ["file", "contents", "tensors", "trajectories"]
         # a .pte's contents are not read (docs/ci.md): that check is skipped, named, never passed
         uninspected = {"contents"} if art.runtime == "executorch" else set()
-        assert all(c.status == "passed" for c in art.checks if c.name not in uninspected), \
+        # a Core ML package is not run off macOS: its parity checks are skipped and named, never passed
+        not_here = {"tensors", "trajectories"} if art.runtime == "coreml" and sys.platform != "darwin" else set()
+        assert all(c.status == "passed" for c in art.checks if c.name not in uninspected | not_here), \
             (name, [c.message for c in art.checks])
         assert all(art.check(c).status == "skipped" and "not inspected" in art.check(c).message for c in uninspected)
+        assert all(art.check(c).status == "skipped" and art.check(c).message.startswith("not run here: needs macOS")
+                   for c in not_here)
+        assert sorted(art.not_run) == sorted(uninspected | not_here)
+        if not_here:
+            continue
         t = art.check("tensors").details
         assert t["windows"] >= 12 and t["edge_windows"] == 8
         assert "real_vs_fp64" in t and "real_vs_fp32" in t

@@ -8,6 +8,8 @@ import shutil
 import pytest
 from _faults import copy_export, entry, one_line_error, read_manifest, verify_cli, write_manifest
 
+from tinyio_export.util.files import remove_artifact
+
 
 def _failures(out: str) -> list[str]:
     return [line.strip() for line in out.splitlines() if line.strip().startswith("- ")]
@@ -16,7 +18,7 @@ def _failures(out: str) -> list[str]:
 def test_an_empty_manifest_fails(tmp_path, capsys):
     ckpt, art, manifest = copy_export(tmp_path)
     for a in manifest["artifacts"]:
-        (art / a["path"]).unlink()
+        remove_artifact(art / a["path"])  # a file, or a package directory (.mlpackage)
     manifest["artifacts"] = []
     write_manifest(art, manifest)
     code, out, _ = verify_cli(capsys, ckpt, art)
@@ -42,7 +44,7 @@ def test_require_names_the_formats_a_subset_folder_holds(tmp_path, capsys):
     keep = {"onnx", "int8"}
     for a in manifest["artifacts"]:
         if a["name"] not in keep:
-            (art / a["path"]).unlink()
+            remove_artifact(art / a["path"])
     manifest["artifacts"] = [a for a in manifest["artifacts"] if a["name"] in keep]
     manifest["files"] = [f for f in manifest["files"] if f["path"] != "tinyio.required_operators.config"]
     (art / "tinyio.required_operators.config").unlink()
