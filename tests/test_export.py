@@ -28,6 +28,7 @@ from tinyio_export.export.torchscript import read_extra_metadata
 from tinyio_export.nets import config_to_dict
 from tinyio_export.onnx_file import METADATA_KEYS
 from tinyio_export.util import runners as runners_mod
+from tinyio_export.util.runners import cannot_run_here
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)
@@ -163,6 +164,10 @@ def test_numeric_checks_and_tolerances(exported):
     *_, manifest = exported
     for a in manifest["artifacts"]:
         check = a["export_check"]
+        if cannot_run_here(a["runtime"]):  # a Core ML package off macOS: its prediction is named as not run
+            assert check["prediction"]["status"] == "skipped" and "max_abs_diff" not in check
+            assert a["tolerance"] == {"max_abs": 1e-4 if a["precision"] == "fp32" else 1e-2}
+            continue
         if a["precision"] == "fp32":
             assert a["tolerance"] == {"max_abs": 1e-4} and check["max_abs_diff"] <= 1e-4
         elif a["precision"] == "fp16":
@@ -220,6 +225,10 @@ def test_runners_reproduce_the_reference_outputs(exported):
     *_, out, manifest = exported
     x, y = load_reference(out)
     for a in manifest["artifacts"]:
+        if cannot_run_here(a["runtime"]):  # Core ML off macOS: a clear error, no numbers
+            with pytest.raises(RuntimeError, match="needs macOS"):
+                load_runner(a, out)
+            continue
         got = load_runner(a, out)(x)
         assert got.shape == (64, 2) and got.dtype == np.float32
         assert np.abs(got - y).max() <= a["tolerance"]["max_abs"], a["name"]
