@@ -150,9 +150,13 @@ def test_cli_outputs_table_json_junit_markdown(exported, tmp_path, capsys):
     code, text, _ = _run(capsys, ckpt, out, *CLI_FAST, "--junit", junit, "--report", md)
     assert code == 0, text
     for a in manifest["artifacts"]:
-        assert any(line.startswith(a["name"] + " ") and line.rstrip().endswith("pass") for line in text.splitlines()), (
-            text
-        )
+        verdict = "pass"  # a skipped check is named in the verdict, never folded into "pass"
+        if a["runtime"] == "executorch":
+            verdict = "pass; not run: contents"
+        elif a["runtime"] == "coreml" and sys.platform != "darwin":
+            verdict = "pass; not run: tensors, trajectories"
+        rows = [line.rstrip() for line in text.splitlines() if line.startswith(a["name"] + " ")]
+        assert any(row.endswith(verdict) for row in rows), text
     assert "ΔATE" in text and "budget of the deploy model" in text and "PASSED" in text
     suite = ET.parse(junit).getroot().find("testsuite")
     cases = suite.findall("testcase")
