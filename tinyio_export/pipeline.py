@@ -237,6 +237,13 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     return result
 
 
+def _verdict(res: Any) -> str:
+    """pass / FAIL, with the checks that were not run named (a Core ML package's parity off macOS)."""
+    if res is None or not res.passed:
+        return "FAIL"
+    return f"pass; not run: {', '.join(res.not_run)}" if res.not_run else "pass"
+
+
 def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seconds, budget_rows, steps) -> dict:
     verify_by_name = {a.name: a for a in report.artifacts}
     rows = []
@@ -265,7 +272,7 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
                 "realtime_factor": rtf,
                 "realtime_measured": bool(replay_info),
                 "streaming": {k: v for k, v in (replay_info or {}).items() if k != "trajectories"},
-                "verdict": "pass" if res is not None and res.passed else "FAIL",
+                "verdict": _verdict(res),
             }
         )
     ref_mean = (report.reference.get("trajectory") or {}).get("mean") or {}
