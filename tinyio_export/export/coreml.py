@@ -12,8 +12,11 @@ macOS the entry says the prediction was not run (`export_check.prediction`), nev
 """
 from __future__ import annotations
 
+import contextlib
+import time
+import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any, Iterator, Mapping
 
 import numpy as np
 import torch
@@ -101,16 +104,32 @@ def _metadata(model: Any, meta: Mapping[str, str], precision: str) -> None:
     model.output_description[OUTPUT_NAME] = "float32 [1, 2]: mean horizontal velocity over the window (m/s)"
 
 
+@contextlib.contextmanager
+def _random_state_kept() -> Iterator[None]:
+    """Put torch's and numpy's global random state back afterwards: new layers' init and the converter draw from
+    them, which would change whatever the caller draws next (the weights of a model built after an export)."""
+    state = np.random.get_state()
+    try:
+        with torch.random.fork_rng(devices=[]):
+            yield
+    finally:
+        np.random.set_state(state)
+
+
 def export_coreml(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
                   precision: str) -> dict[str, Any]:  # pragma: no cover - needs coremltools
     """Trace the 2-D graph at batch 1, convert it to an ML Program (`precision` fp32 or fp16 compute), set the
-    metadata, and save the package atomically; returns the conversion report."""
-    import time
-    import warnings
+    metadata, and save the package atomically; returns the conversion report. torch's and numpy's global random
+    state are as before (building the 2-D layers and the converter draw from them)."""
+    with _random_state_kept():
+        return _export_coreml(deploy, path, metadata, probe, precision)
 
+
+def _export_coreml(deploy: nn.Module, path: Path, metadata: Mapping[str, str], probe: np.ndarray,
+                   precision: str) -> dict[str, Any]:  # pragma: no cover - needs coremltools
+    version = coreml_version()  # imports it quietly
     import coremltools as ct
 
-    version = coreml_version()
     graph = coreml_graph(deploy)
     example = torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32))
     with torch.no_grad():  # the rewrite itself must not change the numbers
