@@ -5,7 +5,9 @@ contract, its ops, its weights against the deploy model's) and name the predicti
 One small random-weight export (onnx + both packages) per module; tests that tamper copy it first.
 """
 import json
+import os
 import shutil
+import stat
 import struct
 import sys
 from pathlib import Path
@@ -142,6 +144,11 @@ def test_export_writes_both_packages_and_checks_what_linux_can(exported):
         assert package.is_dir() and (package / "Manifest.json").is_file()
         assert entry["sha256"] == artifact_sha256(package) == tree_sha256(package)
         assert entry["size_bytes"] == artifact_size(package) > 0
+        umask = os.umask(0)
+        os.umask(umask)  # the usual permissions, not the converter's temporary folders' 0700 / 0600
+        assert {stat.S_IMODE(p.stat().st_mode) for p in package.rglob("*") if p.is_file()} == {0o666 & ~umask}
+        assert {stat.S_IMODE(p.stat().st_mode) for p in [package, *package.rglob("*")] if p.is_dir()} == {
+            0o777 & ~umask}
         check = entry["export_check"]
         static = check["static"]
         assert static["problems"] == [] and static["model_type"] == "mlProgram"

@@ -40,11 +40,23 @@ def atomic_write_dir(path: str | os.PathLike, write: Any) -> Path:
     tmp.rmdir()  # the writer creates it
     try:
         write(tmp)
+        _usual_permissions(tmp)
         os.replace(tmp, path)
     except BaseException:
         remove_artifact(tmp)
         raise
     return path
+
+
+def _usual_permissions(root: Path) -> None:
+    """Directories 0777 and files 0666 less the umask (a writer's temporary folders make them 0700 / 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    for folder, _dirs, files in os.walk(root):
+        os.chmod(folder, 0o777 & ~umask)
+        for name in files:
+            if not (Path(folder) / name).is_symlink():
+                os.chmod(Path(folder) / name, 0o666 & ~umask)
 
 
 def file_sha256(path: str | os.PathLike) -> str:
