@@ -28,6 +28,7 @@ from tinyio_export.export.torchscript import read_extra_metadata
 from tinyio_export.nets import config_to_dict
 from tinyio_export.onnx_file import METADATA_KEYS
 from tinyio_export.util import runners as runners_mod
+from tinyio_export.util.runners import cannot_run_here
 from tinyio_export.verify import read_manifest
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
@@ -82,15 +83,16 @@ def test_every_format_is_written_and_listed(exported):
     root, ckpt, data, out, manifest = exported
     names = [a["name"] for a in manifest["artifacts"]]
     expected = ["onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16"]
-    try:
-        import executorch  # noqa: F401
-
-        expected.append("executorch")  # installed: the .pte is written and checked like the others
-        assert manifest["skipped"] == []
-    except ImportError:
-        assert manifest["skipped"] == [{"name": "executorch", "reason": manifest["skipped"][0]["reason"],
-                                        "requested_explicitly": False}]
-        assert "executorch is not installed" in manifest["skipped"][0]["reason"]
+    skipped = {s["name"]: s for s in manifest["skipped"]}
+    for package, formats in (("executorch", ["executorch"]), ("coremltools", ["coreml", "coreml-fp16"])):
+        try:
+            __import__(package)
+            expected += formats  # installed: written and checked like the others
+            assert not set(formats) & set(skipped)
+        except ImportError:  # an optional extra: skipped, named, never a failure
+            for name in formats:
+                assert skipped[name] == {"name": name, "reason": skipped[name]["reason"], "requested_explicitly": False}
+                assert f"{package} is not installed" in skipped[name]["reason"]
     assert names == expected, manifest["failed"]
     assert manifest["failed"] == [] and exit_code(manifest) == 0
     assert read_manifest(out) == json.loads(json.dumps(manifest))
@@ -99,11 +101,14 @@ def test_every_format_is_written_and_listed(exported):
         "config"
     ] == config_to_dict(SMALL)
     assert manifest["reference_inputs"]["count"] == 64 and manifest["reference_inputs"]["data_windows"] == 32
-    from tinyio_export.util.files import file_sha256
+    from tinyio_export.util.files import artifact_sha256, artifact_size, file_sha256
 
     for a in manifest["artifacts"]:
         path = out / a["path"]
-        assert path.is_file() and a["sha256"] == file_sha256(path) and a["size_bytes"] == path.stat().st_size
+        if a["format"] == "mlpackage":  # a directory: one hash over its files
+            assert path.is_dir() and a["sha256"] == artifact_sha256(path) and a["size_bytes"] == artifact_size(path)
+        else:
+            assert path.is_file() and a["sha256"] == file_sha256(path) and a["size_bytes"] == path.stat().st_size
         for key in ("format", "runtime", "runtime_version", "precision", "batch", "tolerance", "export_check"):
             assert key in a, (a["name"], key)
         assert {k: a[k] for k in ("path", "format", "runtime", "precision", "batch")} == slot(a["name"], "tinyio")
@@ -123,7 +128,8 @@ def test_file_names_follow_the_architecture():
     names = {name: artifact_path(name, "tinyio") for name in ARTIFACTS}
     assert names == {"onnx": "tinyio.onnx", "ort": "tinyio.ort", "torchscript": "tinyio.pt", "lite": "tinyio.ptl",
                      "mobile": "tinyio.mobile.onnx", "int8": "tinyio.int8.onnx", "fp16": "tinyio.fp16.onnx",
-                     "executorch": "tinyio.pte"}
+                     "executorch": "tinyio.pte", "coreml": "tinyio.mlpackage",
+                     "coreml-fp16": "tinyio.fp16.mlpackage"}
     assert {name: artifact_path(name, "r-resnet") for name in ARTIFACTS} == {
         name: "rresnet" + path[len("tinyio"):] for name, path in names.items()}
     assert operator_config_path("tinyio") == "tinyio.required_operators.config"
@@ -159,6 +165,10 @@ def test_numeric_checks_and_tolerances(exported):
     *_, manifest = exported
     for a in manifest["artifacts"]:
         check = a["export_check"]
+        if cannot_run_here(a["runtime"]):  # a Core ML package off macOS: its prediction is named as not run
+            assert check["prediction"]["status"] == "skipped" and "max_abs_diff" not in check
+            assert a["tolerance"] == {"max_abs": 1e-4 if a["precision"] == "fp32" else 1e-2}
+            continue
         if a["precision"] == "fp32":
             assert a["tolerance"] == {"max_abs": 1e-4} and check["max_abs_diff"] <= 1e-4
         elif a["precision"] == "fp16":
@@ -216,6 +226,10 @@ def test_runners_reproduce_the_reference_outputs(exported):
     *_, out, manifest = exported
     x, y = load_reference(out)
     for a in manifest["artifacts"]:
+        if cannot_run_here(a["runtime"]):  # Core ML off macOS: a clear error, no numbers
+            with pytest.raises(RuntimeError, match="needs macOS"):
+                load_runner(a, out)
+            continue
         got = load_runner(a, out)(x)
         assert got.shape == (64, 2) and got.dtype == np.float32
         assert np.abs(got - y).max() <= a["tolerance"]["max_abs"], a["name"]

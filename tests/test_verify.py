@@ -5,6 +5,7 @@ copies the folder (or the part of it it needs) before tampering.
 """
 import json
 import shutil
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -118,9 +119,16 @@ def test_clean_export_passes_every_check(exported, heldout):
         assert [c.name for c in art.checks] == ["file", "contents", "tensors", "trajectories"]
         # a .pte's contents are not read (docs/ci.md): that check is skipped, named, never passed
         uninspected = {"contents"} if art.runtime == "executorch" else set()
-        assert all(c.status == "passed" for c in art.checks if c.name not in uninspected), \
+        # a Core ML package is not run off macOS: its parity checks are skipped and named, never passed
+        not_here = {"tensors", "trajectories"} if art.runtime == "coreml" and sys.platform != "darwin" else set()
+        assert all(c.status == "passed" for c in art.checks if c.name not in uninspected | not_here), \
             (name, [c.message for c in art.checks])
         assert all(art.check(c).status == "skipped" and "not inspected" in art.check(c).message for c in uninspected)
+        assert all(art.check(c).status == "skipped" and art.check(c).message.startswith("not run here: needs macOS")
+                   for c in not_here)
+        assert sorted(art.not_run) == sorted(uninspected | not_here)
+        if not_here:
+            continue
         t = art.check("tensors").details
         assert t["windows"] >= 12 and t["edge_windows"] == 8
         assert "real_vs_fp64" in t and "real_vs_fp32" in t
@@ -142,9 +150,13 @@ def test_cli_outputs_table_json_junit_markdown(exported, tmp_path, capsys):
     code, text, _ = _run(capsys, ckpt, out, *CLI_FAST, "--junit", junit, "--report", md)
     assert code == 0, text
     for a in manifest["artifacts"]:
-        assert any(line.startswith(a["name"] + " ") and line.rstrip().endswith("pass") for line in text.splitlines()), (
-            text
-        )
+        verdict = "pass"  # a skipped check is named in the verdict, never folded into "pass"
+        if a["runtime"] == "executorch":
+            verdict = "pass; not run: contents"
+        elif a["runtime"] == "coreml" and sys.platform != "darwin":
+            verdict = "pass; not run: tensors, trajectories"
+        rows = [line.rstrip() for line in text.splitlines() if line.startswith(a["name"] + " ")]
+        assert any(row.endswith(verdict) for row in rows), text
     assert "ΔATE" in text and "budget of the deploy model" in text and "PASSED" in text
     suite = ET.parse(junit).getroot().find("testsuite")
     cases = suite.findall("testcase")

@@ -31,7 +31,7 @@ from .nets import RResNet
 from .profile import profile_model
 from .quantize import default_ate_fn
 from .report import plot_cdf, plot_int8_layers, plot_trajectory, write_report
-from .util.runners import load_runner
+from .util.runners import cannot_run_here, load_runner
 from .util.timing import interleaved_times
 from .verify import verify
 from .writes import guarded_output
@@ -207,7 +207,8 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     step_seconds = 10 / 200.0
     with step("latency, batch 1, one thread") as note:
         ref_predict = torch_predictor(ckpt.model)
-        runners = {e["name"]: load_runner(e, out) for e in manifest["artifacts"]}
+        runners = {e["name"]: load_runner(e, out) for e in manifest["artifacts"]
+                   if cannot_run_here(e.get("runtime")) is None}  # Core ML runs on Apple platforms only
         latencies = interleaved_latency_ms({**runners, REFERENCE_RUNNER: ref_predict}, x1)
         ref_latency = latencies.pop(REFERENCE_RUNNER)
     done(note, "latency")
@@ -222,6 +223,13 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     result["total_seconds"] = time.perf_counter() - started
     result["files"] = write_report(result, out, figures)
     return result
+
+
+def _verdict(res: Any) -> str:
+    """pass / FAIL, with the checks that were not run named (a Core ML package's parity off macOS)."""
+    if res is None or not res.passed:
+        return "FAIL"
+    return f"pass; not run: {', '.join(res.not_run)}" if res.not_run else "pass"
 
 
 def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seconds, budget_rows, steps) -> dict:
@@ -252,7 +260,7 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
                 "realtime_factor": rtf,
                 "realtime_measured": bool(replay_info),
                 "streaming": {k: v for k, v in (replay_info or {}).items() if k != "trajectories"},
-                "verdict": "pass" if res is not None and res.passed else "FAIL",
+                "verdict": _verdict(res),
             }
         )
     ref_mean = (report.reference.get("trajectory") or {}).get("mean") or {}

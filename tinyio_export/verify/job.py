@@ -6,7 +6,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -19,7 +19,9 @@ from ..data.bundled import bundled_sequences_dir
 from ..data.check_windows import WINDOW_STEP, NoUsableWindows, crop_sequences, edge_case_windows, select_windows
 from ..evaluate import evaluate_sequences, torch_predictor
 from ..util.errors import first_line
-from ..util.runners import load_runner
+from ..util.files import artifact_exists
+from ..util.mlpackage import reference_weights
+from ..util.runners import cannot_run_here, load_runner
 from .checks import (
     Recorder,
     budget_check,
@@ -141,17 +143,26 @@ def reference_outputs(model: Any, form: str, inputs: CheckInputs) -> tuple[dict,
 
 
 def artifact_result(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any],
-                    inputs: CheckInputs, ref: dict, ref_traj: dict) -> ArtifactResult:
-    """Every check of one manifest entry: file, contents, then (when it loads) tensors and trajectories."""
+                    inputs: CheckInputs, ref: dict, ref_traj: dict,
+                    weights: Callable[[], Mapping[str, Any]] | None = None) -> ArtifactResult:
+    """Every check of one manifest entry: file, contents, then (when it runs here) tensors and trajectories.
+
+    `weights()`: the deploy model's conv/linear tensors, for the contents of files whose weights can be read
+    but not run here (Core ML packages off macOS)."""
     res = ArtifactResult(name=entry["name"], format=entry["format"], precision=entry["precision"],
                          runtime=entry["runtime"], path=entry["path"], size_bytes=entry.get("size_bytes"))
     res.checks.append(timed(lambda: file_check(entry, directory)))
     file_result = res.checks[-1]
     if file_result.details.get("size_bytes") is not None:
         res.size_bytes = file_result.details["size_bytes"]
-    res.checks.append(timed(lambda: contents_check(entry, directory, config, manifest)))
+    res.checks.append(timed(lambda: contents_check(entry, directory, config, manifest, weights)))
+    not_here = cannot_run_here(entry["runtime"])
+    if not_here is not None:  # named as not run, never passed: it runs where the runtime does
+        res.checks += [Check(name, "skipped", f"not run here: {not_here}", {"not_run_here": not_here})
+                       for name in ("tensors", "trajectories")]
+        return res
     runner = None
-    if (directory / entry["path"]).is_file():
+    if artifact_exists(directory / entry["path"]):
         try:
             runner = load_runner(entry, directory)
         except Exception as exc:  # a corrupt file, a runtime that cannot load it
@@ -205,11 +216,18 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
 
     wanted = set(names) if names is not None else None
     results: list[ArtifactResult] = []
+    deploy_weights: dict[str, Any] = {}
+
+    def weights() -> dict[str, Any]:  # the deploy model's conv/linear tensors, read once, when a file needs them
+        if not deploy_weights:
+            deploy_weights.update(reference_weights(ckpt.deploy_model()))
+        return deploy_weights
+
     for entry in manifest["artifacts"]:
         if wanted is not None and entry["name"] not in wanted:
             continue
         with step(f"{entry['name']} ({entry['format']}, {entry['precision']}, {entry['runtime']})", quiet) as note:
-            res = artifact_result(entry, directory, config, manifest, inputs, ref, ref_traj)
+            res = artifact_result(entry, directory, config, manifest, inputs, ref, ref_traj, weights)
             note["detail"] = (
                 "ok" if res.passed else "FAILED: " + "; ".join(c.name for c in res.checks if c.status == "failed")
             )
