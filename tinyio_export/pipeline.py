@@ -54,6 +54,7 @@ def machine_description() -> dict[str, Any]:
             "onnxruntime": onnxruntime.__version__, "platform": platform.platform()}
 
 
+RECKONER_CHUNK = 32  # tinyio_runtime.DeadReckoner's default max_batch
 REFERENCE_RUNNER = "train form (torch)"
 
 
@@ -205,12 +206,18 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
 
     x1 = np.zeros((1, ckpt.config.in_channels, ckpt.config.window), np.float32)
     step_seconds = 10 / 200.0
-    with step("latency, batch 1, one thread") as note:
+    with step("latency, batch 1 and the reckoner's chunk, one thread") as note:
         ref_predict = torch_predictor(ckpt.model)
         runners = {e["name"]: load_runner(e, out) for e in manifest["artifacts"]
                    if cannot_run_here(e.get("runtime")) is None}  # Core ML runs on Apple platforms only
         latencies = interleaved_latency_ms({**runners, REFERENCE_RUNNER: ref_predict}, x1)
         ref_latency = latencies.pop(REFERENCE_RUNNER)
+        # per window when a push completes several windows at once (DeadReckoner's max_batch)
+        x_chunk = np.zeros((RECKONER_CHUNK, *x1.shape[1:]), np.float32)
+        chunked = {name: ms / RECKONER_CHUNK
+                   for name, ms in interleaved_latency_ms(runners, x_chunk, rounds=3, runs=3, warmup=2).items()}
+        for name, ms in chunked.items():
+            latencies[f"{name}@chunk"] = ms
     done(note, "latency")
 
     with step("report") as note:
@@ -257,6 +264,7 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
                 "pde": mean.get("pde"),
                 "ate_change_pct": traj.details.get("ate_change_pct") if traj else None,
                 "latency_ms": latency,
+                "chunk_ms_per_window": latencies.get(f"{entry['name']}@chunk"),
                 "realtime_factor": rtf,
                 "realtime_measured": bool(replay_info),
                 "streaming": {k: v for k, v in (replay_info or {}).items() if k != "trajectories"},

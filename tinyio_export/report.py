@@ -17,7 +17,7 @@ from .util.files import atomic_write
 from .writes import atomic_write_text
 
 ARTIFACT_HEADERS = ["format", "file", "size", "max |Δv| (m/s)", "ATE (m)", "RTE (m)", "PDE", "ΔATE",
-                    "latency (ms)", "real-time ×", "verdict"]
+                    "latency (ms)", "ms/window at 32", "real-time ×", "verdict"]
 BUDGET_HEADERS = ["model", "params", "paper", "ratio", "FLOPs (thop)", "paper", "ratio", "peak MB", "paper", "ratio"]
 
 
@@ -38,14 +38,14 @@ def artifact_rows(report: Mapping[str, Any]) -> list[list[str]]:
     if ref:
         rows.append(["train form (torch)", ref.get("path", "-"), _size(ref.get("size_bytes")), "reference",
                      _num(ref.get("ate"), ".3f"), _num(ref.get("rte"), ".3f"), _num(ref.get("pde"), ".4f"), "-",
-                     _num(ref.get("latency_ms"), ".2f"), _num(ref.get("realtime_factor"), ".0f"), "-"])
+                     _num(ref.get("latency_ms"), ".2f"), "-", _num(ref.get("realtime_factor"), ".0f"), "-"])
     for a in report.get("artifacts", []):
         delta = a.get("ate_change_pct")
         rows.append([
             a["name"], a.get("path", "-"), _size(a.get("size_bytes")), _num(a.get("max_abs_diff"), ".1e"),
             _num(a.get("ate"), ".3f"), _num(a.get("rte"), ".3f"), _num(a.get("pde"), ".4f"),
             "-" if delta is None else f"{delta:+.2f} %", _num(a.get("latency_ms"), ".2f"),
-            _num(a.get("realtime_factor"), ".0f"), a.get("verdict", "-"),
+            _num(a.get("chunk_ms_per_window"), ".3f"), _num(a.get("realtime_factor"), ".0f"), a.get("verdict", "-"),
         ])
     return rows
 
@@ -64,7 +64,7 @@ def budget_rows(report: Mapping[str, Any]) -> list[list[str]]:
 
 
 def format_terminal(report: Mapping[str, Any]) -> str:
-    parts = [table(ARTIFACT_HEADERS, artifact_rows(report), align="ll" + "r" * 8 + "l")]
+    parts = [table(ARTIFACT_HEADERS, artifact_rows(report), align="ll" + "r" * 9 + "l")]
     if report.get("pick"):
         parts.append("fastest per precision here (batch 1, one thread): "
                      + ", ".join(f"{p} {name}" for p, name in report["pick"].items()))
