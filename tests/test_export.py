@@ -28,6 +28,7 @@ from tinyio_export.export.torchscript import read_extra_metadata
 from tinyio_export.nets import config_to_dict
 from tinyio_export.onnx_file import METADATA_KEYS
 from tinyio_export.util import runners as runners_mod
+from tinyio_export.util.errors import ToolMissing
 
 SMALL = TinyIOConfig(stem_width=8, stage_widths=(8, 16), stage_depths=(2, 2), stage_strides=(2, 2), end_width=16,
                      head_transition=8, head_fc=16, dpaa_reduction=4)
@@ -81,15 +82,17 @@ def test_every_format_is_written_and_listed(exported):
     root, ckpt, data, out, manifest = exported
     names = [a["name"] for a in manifest["artifacts"]]
     expected = ["onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16"]
-    try:
-        import executorch  # noqa: F401
-
-        expected.append("executorch")  # installed: the .pte is written and checked like the others
-        assert manifest["skipped"] == []
-    except ImportError:
-        assert manifest["skipped"] == [{"name": "executorch", "reason": manifest["skipped"][0]["reason"],
-                                        "requested_explicitly": False}]
-        assert "executorch is not installed" in manifest["skipped"][0]["reason"]
+    skipped = {s["name"]: s for s in manifest["skipped"]}
+    for optional, rows, says in (("executorch", ["executorch"], "executorch is not installed"),
+                                 ("litert", ["litert", "litert-int8"], "ai-edge-litert are not installed")):
+        try:
+            ARTIFACTS[optional].tool()
+            expected += rows  # installed: written and checked like the others
+        except ToolMissing:
+            for row in rows:
+                entry = skipped.pop(row)
+                assert entry["requested_explicitly"] is False and says in entry["reason"]
+    assert skipped == {}
     assert names == expected, manifest["failed"]
     assert manifest["failed"] == [] and exit_code(manifest) == 0
     assert read_manifest(out) == json.loads(json.dumps(manifest))
@@ -122,7 +125,7 @@ def test_file_names_follow_the_architecture():
     names = {name: artifact_path(name, "tinyio") for name in ARTIFACTS}
     assert names == {"onnx": "tinyio.onnx", "ort": "tinyio.ort", "torchscript": "tinyio.pt", "lite": "tinyio.ptl",
                      "mobile": "tinyio.mobile.onnx", "int8": "tinyio.int8.onnx", "fp16": "tinyio.fp16.onnx",
-                     "executorch": "tinyio.pte"}
+                     "executorch": "tinyio.pte", "litert": "tinyio.tflite", "litert-int8": "tinyio.int8.tflite"}
     assert {name: artifact_path(name, "r-resnet") for name in ARTIFACTS} == {
         name: "rresnet" + path[len("tinyio"):] for name, path in names.items()}
     assert operator_config_path("tinyio") == "tinyio.required_operators.config"

@@ -10,6 +10,8 @@ put in the wrong slot fails even when the manifest was edited to match it: the f
 * ORT format (`.ort`): the input's dims and type and the metadata, from an ONNX Runtime session;
 * TorchScript / lite (`.pt`, `.ptl`, zip archives): the `tinyio.json` extra file and the storage types the
   archive's pickles name (read as bytes, never unpickled);
+* LiteRT (`.tflite`): the input tensor's dims and type and the constant tensors' types, from the flatbuffer
+  (ai_edge_litert's schema; not read, and reported so, without the `litert` extra): int8 weights: int8;
 * ExecuTorch (`.pte`): not read (reported as such).
 """
 from __future__ import annotations
@@ -36,6 +38,8 @@ def read_contents(path: str | Path, runtime: str) -> dict[str, Any]:
         return _ort_contents(path)
     if runtime in ("torch.jit", "torch.lite"):
         return _torch_archive_contents(path)
+    if runtime == "litert":
+        return _tflite_contents(path)
     return {"read": False, "reason": f"the {runtime} format is not inspected"}
 
 
@@ -113,6 +117,31 @@ def _torch_archive_contents(path: Path) -> dict[str, Any]:
     return {"read": True, "precision": precision, "storages": sorted(storages),
             "window": int(window) if str(window).isdigit() else None,
             "metadata": {k: v for k, v in meta.items() if k.startswith("tinyio.")}}
+
+
+def _tflite_contents(path: Path) -> dict[str, Any]:
+    """Input dims / type and precision of a `.tflite`, read from its flatbuffer without running it."""
+    try:
+        from ai_edge_litert import schema_py_generated as schema
+    except ImportError:
+        return {"read": False, "reason": "the litert format is not inspected here (ai-edge-litert not installed)"}
+    data = path.read_bytes()
+    if not schema.Model.ModelBufferHasIdentifier(data, 0):
+        raise ValueError("not a TFLite flatbuffer (no TFL3 identifier)")
+    model = schema.ModelT.InitFromPackedBuf(data, 0)
+    graph = model.subgraphs[0]
+    type_names = {v: k for k, v in vars(schema.TensorType).items() if not k.startswith("_")}
+    # a constant tensor has a non-empty buffer: the weights, whose type is the file's precision
+    weights = {type_names.get(t.type, str(t.type)) for t in graph.tensors
+               if t.buffer and model.buffers[t.buffer].data is not None and len(model.buffers[t.buffer].data)}
+    weights |= {type_names.get(t.type, str(t.type)) for t in graph.tensors
+                if t.buffer and (getattr(model.buffers[t.buffer], "size", 0) or 0) > 0}
+    precision = "int8" if weights & set(_INT8_TYPES) else "fp16" if "FLOAT16" in weights else "fp32"
+    inp = graph.tensors[graph.inputs[0]]
+    dims = [int(d) if d > 0 else "dynamic" for d in (inp.shapeSignature if inp.shapeSignature is not None
+                                                     else inp.shape)]
+    return {"read": True, "precision": precision, "input_type": type_names.get(inp.type, str(inp.type)),
+            "weight_types": sorted(weights), **_shape_facts(dims), "ops": len(graph.operators), "metadata": {}}
 
 
 def identity_problems(entry: Mapping[str, Any], slot: Mapping[str, Any] | None, contents: Mapping[str, Any],

@@ -26,7 +26,7 @@ from . import manifest as mf
 from .conformance import write_conformance_kit
 from .context import ExportContext, ExportOptions
 from .errors import ExportInputError
-from .formats import parse_formats
+from .formats import FORMATS, parse_formats
 from .inputs import calibration_folder, load_sequences_for
 
 
@@ -110,7 +110,7 @@ def _export_locked(ckpt: Any, out: Path, wanted: list[str], explicit: bool, *, c
     # data: calibration (int8 + reference inputs), held-out (int8's default ATE criterion)
     calib_path: Path | None = None
     calib_seqs: list = []
-    if calib_dir is not None or "int8" in wanted:
+    if calib_dir is not None or any(FORMATS[name].precision == "int8" for name in wanted):  # the int8 rows calibrate
         calib_path = calibration_folder(calib_dir)
         calib_seqs = load_sequences_for(calib_path, "calibration" if calib_dir is not None else "bundled calibration")
     calib_windows = calibration_windows(calib_seqs, config.window, 10, max_calib_windows) if calib_seqs else None

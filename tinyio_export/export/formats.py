@@ -18,6 +18,7 @@ from ..forms import CPU, CPU_CONV1D, CPU_INT8, MOBILE, PLAIN, GraphForm
 from .executorch import executorch_version, write_executorch
 from .fp16 import write_fp16
 from .int8 import write_int8
+from .litert import litert_version, write_litert, write_litert_int8
 from .mobile import write_mobile
 from .onnx import write_onnx
 from .ort import write_ort
@@ -70,6 +71,13 @@ FORMATS: dict[str, Format] = {f.name: f for f in (
            purpose="ONNX Runtime on fp16-capable ARM CPUs / GPU EPs"),
     Format("executorch", ".pte", "pte", "executorch", "fp32", 1, MOBILE, write_executorch, required=False,
            tool=executorch_version, purpose="ExecuTorch with the XNNPACK delegate (the `executorch` extra)"),
+    # LiteRT from the 2-D form: the 1-D graph converts, but its static int8 file fails to load at DPAA's softmax
+    # of the fusion logits (LiteRT's int8 SOFTMAX wants scale 1/256), which the 2-D form precomputes
+    Format("litert", ".tflite", "tflite", "litert", "fp32", 1, MOBILE, write_litert, required=False,
+           tool=litert_version, purpose="LiteRT (TFLite) with its default XNNPACK delegate (the `litert` extra)"),
+    Format("litert-int8", ".int8.tflite", "tflite", "litert", "int8", 1, MOBILE, write_litert_int8,
+           needs=("litert",), required=False, tool=litert_version,
+           purpose="LiteRT int8: static full-int8 or dynamic-range, whichever passes the int8 criterion and is faster"),
 )}
 DEFAULT_REQUIRED = tuple(name for name, f in FORMATS.items() if f.required)
 

@@ -55,20 +55,20 @@ def write_int8(ctx: ExportContext, opts: ExportOptions) -> dict:
         raise CheckFailed(f"int8: ATE {report['int8_ate']:.4f} m is {report['ate_change_pct']:+.2f} % from the "
                           f"float model's {report['float_ate']:.4f} m (limit +{INT8_ATE_CHANGE_PCT:g} %) even with "
                           f"{len(report['excluded_nodes'])} node(s) kept in float", quantization=report)
-    check, tolerance = _measured_tolerance(ctx, np.concatenate(basis), held_seqs, report["ate_change_pct"])
+    check, tolerance = measured_tolerance(ctx, np.concatenate(basis), held_seqs, report["ate_change_pct"])
     return {"check": check, "tolerance": tolerance, "opset": report.pop("opset", None), "quantization": report,
             "_detail": f"{report['activation_type']} {report['calibration_method']}, "
                        f"ATE {report['ate_change_pct']:+.2f} %, {len(report['excluded_nodes'])} in float"}
 
 
-def _measured_tolerance(ctx: ExportContext, x: np.ndarray, held_seqs: list,
-                        ate_change_pct: float) -> tuple[dict, dict]:
-    """The staged int8 file's check and tolerances. The bound covers more than the reference set: every
+def measured_tolerance(ctx: ExportContext, x: np.ndarray, held_seqs: list, ate_change_pct: float,
+                       name: str = "int8") -> tuple[dict, dict]:
+    """The staged int8 file `name`'s check and tolerances. The bound covers more than the reference set: every
     calibration (and held-out) window too, so a later check on other real windows measures a regression, not the
     quantization error itself."""
-    check = ctx.check("int8")
+    check = ctx.check(name)
     want = ctx.reference(x)
-    run = load_runner({"name": "int8", **ctx.slot("int8")}, ctx.staging)
+    run = load_runner({"name": name, **ctx.slot(name)}, ctx.staging)
     y = run(x)
     wide = max_diffs(y, want)
     measured = max(check["max_abs_diff"], wide["max_abs_diff"])

@@ -6,13 +6,15 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ..util.runners import onnxruntime_runner
+from ..util.runners import Runner, onnxruntime_runner
 
 AteFn = Callable[[Path], float]
 
 
-def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = 10) -> AteFn:
-    """ate_fn(onnx_path): mean ATE (m) over `sequences` of the file run on ONNX Runtime (1 thread).
+def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = 10,
+                   runner: Callable[[Path], Runner] = onnxruntime_runner) -> AteFn:
+    """ate_fn(path): mean ATE (m) over `sequences` of the file run by `runner(path)` (default: ONNX Runtime,
+    1 thread).
 
     Windows by tinyio_runtime.ronin.make_windows(seq, window, step); positions by RoNIN's
     reconstruction (tinyio_runtime.metrics.ronin_trajectory from the first ground-truth position);
@@ -30,7 +32,7 @@ def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = 10) 
         raise ValueError("no held-out sequence is long enough for two windows")
 
     def ate_fn(onnx_path: Path) -> float:
-        run = onnxruntime_runner(Path(onnx_path))
+        run = runner(Path(onnx_path))
         values = []
         for seq, x, starts in prepared:
             pos = ronin_trajectory(seq.ts, starts, run(x), seq.gt_pos[0, :2])

@@ -2,7 +2,8 @@
 
 `load_runner(entry, directory)(x)` takes windows ``(N, 6, window)`` float32 and returns ``(N, 2)`` float32.
 ONNX-family files (.onnx, .ort) run on an ONNX Runtime CPU session with one thread; TorchScript on
-torch.jit.load; the lite-interpreter file on torch.jit.mobile; ExecuTorch on executorch.runtime.
+torch.jit.load; the lite-interpreter file on torch.jit.mobile; ExecuTorch on executorch.runtime; LiteRT
+(`.tflite`) on ai_edge_litert's Interpreter with its default XNNPACK delegate, one thread.
 Fixed-batch files are fed in chunks of their batch (the last chunk zero-padded).
 """
 from __future__ import annotations
@@ -97,11 +98,40 @@ def executorch_runner(path: Path, batch: int | None = 1) -> Runner:  # pragma: n
     return _chunked(call, batch or 1)
 
 
+def litert_runner(path: Path, batch: int | None = 1) -> Runner:  # pragma: no cover - needs ai-edge-litert
+    """A `.tflite` on LiteRT's Interpreter (default op resolver: XNNPACK on), one thread, fixed-batch chunks.
+
+    A file whose input or output is quantized (int8 I/O) is fed and read through that tensor's scale and zero point.
+    """
+    from ai_edge_litert.interpreter import Interpreter
+
+    interpreter = Interpreter(model_path=str(path), num_threads=1)
+    interpreter.allocate_tensors()
+    inp, out = interpreter.get_input_details()[0], interpreter.get_output_details()[0]
+    fixed = int(inp["shape"][0]) if int(inp["shape"][0]) > 0 else None
+
+    def call(chunk: np.ndarray) -> np.ndarray:
+        scale, zero = inp["quantization"]
+        if np.issubdtype(inp["dtype"], np.integer) and scale:
+            info = np.iinfo(inp["dtype"])
+            chunk = np.clip(np.round(chunk / scale) + zero, info.min, info.max).astype(inp["dtype"])
+        interpreter.set_tensor(inp["index"], chunk)
+        interpreter.invoke()
+        y = interpreter.get_tensor(out["index"])
+        o_scale, o_zero = out["quantization"]
+        return (y.astype(np.float32) - o_zero) * o_scale if np.issubdtype(y.dtype, np.integer) and o_scale else y
+
+    runner = _chunked(call, fixed or batch or 1)
+    runner.interpreter = interpreter  # type: ignore[attr-defined]
+    return runner
+
+
 _RUNTIMES: dict[str, Callable[..., Runner]] = {
     "onnxruntime": lambda path, batch: onnxruntime_runner(path),
     "torch.jit": torchscript_runner,
     "torch.lite": lite_runner,
     "executorch": executorch_runner,
+    "litert": litert_runner,
 }
 
 

@@ -1,0 +1,214 @@
+"""LiteRT (TFLite) flatbuffers (`.tflite`): fp32, and an int8 variant chosen between static full-int8 and
+dynamic-range int8. Optional: needs the `litert` extra (litert-torch converts, ai-edge-litert runs).
+
+Both files are converted from the 2-D graph form (`forms.MOBILE`, `mobile.to_mobile`), fixed batch 1: the 1-D
+graph converts too, but its static full-int8 file fails to load (LiteRT's int8 SOFTMAX wants an output scale of
+1/256, and DPAA's softmax of its two fusion logits gets another), while the 2-D form has that softmax
+precomputed as constants; and XNNPACK runs 2-D convs natively. The input is named `imu`, the output `velocity`.
+
+The int8 candidates are judged as the ONNX int8 file is (verify_rules): the mean ATE on the held-out sequences
+within +-5 % of the fp32 .tflite's, and the median / p90 per-window error below `INT8_SEARCH_MARGIN` x the
+project's int8 ceilings; of those that pass, the fastest (batch 1, one thread, interleaved rounds, median) is
+kept. Both candidates' figures go into the manifest entry; when neither passes the format fails.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import statistics
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..quantize import INT8_SEARCH_MARGIN, default_ate_fn
+from ..util.errors import ToolMissing, change_pct, first_line
+from ..util.files import atomic_write
+from ..util.runners import litert_runner
+from ..verify_rules import INT8_ATE_CHANGE_PCT, int8_error_figures, project_bounds, typical_speed
+from .errors import CheckFailed, ExportInputError
+from .inputs import heldout_folder, load_sequences_for
+from .int8 import measured_tolerance
+from .mobile import to_mobile
+
+if TYPE_CHECKING:
+    from .context import ExportContext, ExportOptions
+
+INSTALL_HINT = 'pip install -c constraints.txt -e ".[litert]"'
+STATIC_CALIB_WINDOWS = 128  # windows the static candidate is calibrated on (batch 1 through histogram observers)
+
+
+def litert_version() -> str:
+    """'litert-torch X / ai-edge-litert Y'; raises ToolMissing when either cannot be imported."""
+    try:
+        import ai_edge_litert.interpreter  # noqa: F401
+        import litert_torch  # noqa: F401
+    except Exception as exc:  # ImportError, or a broken install
+        raise ToolMissing(f"litert-torch / ai-edge-litert are not installed ({first_line(exc)}); "
+                          f"install them with `{INSTALL_HINT}` to write the .tflite files") from None
+    from importlib.metadata import version
+
+    return f"litert-torch {version('litert-torch')} / ai-edge-litert {version('ai-edge-litert')}"
+
+
+class _Named(nn.Module):
+    """The 2-D graph with the project's tensor names: input `imu`, output `velocity` (the signature's names)."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, imu: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {"velocity": self.net(imu)}
+
+
+def _quiet() -> None:
+    os.environ.setdefault("LITERT_TORCH_SHOW_PROGRESS", "n")  # the converter's progress tree, per step
+
+
+def _save(edge_model: Any, path: Path) -> None:
+    atomic_write(path, lambda tmp: edge_model.export(str(tmp)))
+
+
+def export_litert(deploy: nn.Module, path: Path, probe: np.ndarray) -> dict[str, Any]:
+    """Convert the 2-D graph form to an fp32 `.tflite` (batch 1), written atomically; returns its report."""
+    _quiet()
+    import litert_torch
+
+    example = torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32))
+    start = time.perf_counter()
+    _save(litert_torch.convert(_Named(to_mobile(deploy)).eval(), (), {"imu": example}), path)
+    return {"converter": litert_version(), "graph_form": "mobile (export.mobile.to_mobile)", "batch": 1,
+            "convert_seconds": round(time.perf_counter() - start, 2), "input": "imu", "output": "velocity"}
+
+
+def convert_int8(deploy: nn.Module, path: Path, probe: np.ndarray, calib: np.ndarray | None) -> None:
+    """PT2E int8 of the 2-D graph: static (per-channel weights, activations calibrated on `calib`, batch 1) or,
+    with `calib=None`, dynamic-range (int8 weights, activations quantized at run time)."""
+    _quiet()
+    import litert_torch
+    from litert_torch.quantize import pt2e_quantizer as pq
+    from litert_torch.quantize.quant_config import QuantConfig
+    from torchao.quantization.pt2e import move_exported_model_to_eval, quantize_pt2e
+
+    example = torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32))
+    quantizer = pq.PT2EQuantizer().set_global(
+        pq.get_symmetric_quantization_config(is_per_channel=True, is_dynamic=calib is None))
+    graph = torch.export.export(_Named(to_mobile(deploy)).eval(), (), {"imu": example}).module()
+    graph = quantize_pt2e.prepare_pt2e(graph, quantizer)
+    with torch.no_grad():
+        for window in (calib if calib is not None else probe[:1]):
+            graph(imu=torch.from_numpy(np.ascontiguousarray(window[None], dtype=np.float32)))
+    graph = move_exported_model_to_eval(quantize_pt2e.convert_pt2e(graph, fold_quantize=False))
+    _save(litert_torch.convert(graph, (), {"imu": example}, quant_config=QuantConfig(pt2e_quantizer=quantizer)), path)
+
+
+def compare_latency(paths: dict[str, Path], runs: int = 300, rounds: int = 3, warmup: int = 10,
+                    window: int = 200, channels: int = 6) -> dict[str, dict[str, float]]:
+    """Batch-1, one-thread latency (ms) of each `.tflite` on LiteRT with XNNPACK, in interleaved rounds."""
+    x = np.random.default_rng(0).normal(size=(1, channels, window)).astype(np.float32)
+    runners = {name: litert_runner(p, 1) for name, p in paths.items()}
+    for run in runners.values():
+        for _ in range(warmup):
+            run(x)
+    times: dict[str, list[float]] = {name: [] for name in runners}
+    for _ in range(rounds):
+        for name, run in runners.items():
+            for _ in range(max(1, runs // rounds)):
+                t0 = time.perf_counter()
+                run(x)
+                times[name].append((time.perf_counter() - t0) * 1e3)
+    return {name: {"median_ms": round(statistics.median(t), 4), "p90_ms": round(float(np.percentile(t, 90)), 4),
+                   "runs": len(t)} for name, t in times.items()}
+
+
+def _judge(path: Path, ate_fn: Callable[[Path], float], float_ate: float, x: np.ndarray,
+           reference: np.ndarray) -> dict[str, Any]:
+    """One candidate's figures and whether it meets the int8 criterion (module docstring)."""
+    y = litert_runner(path, 1)(x)
+    figures = int8_error_figures(y, reference)
+    ceilings = project_bounds("int8", typical_speed(reference))
+    ate = float(ate_fn(path))
+    ate_ok = abs(change_pct(ate, float_ate)) <= INT8_ATE_CHANGE_PCT
+    spread_ok = all(figures[k] <= INT8_SEARCH_MARGIN * ceilings[k] for k in ("p50_abs", "p90_abs"))
+    return {"ate": ate, "ate_change_pct": change_pct(ate, float_ate), "error_vs_fp32": figures,
+            "size_bytes": path.stat().st_size, "meets": bool(ate_ok and spread_ok),
+            "why_not": None if ate_ok and spread_ok else (
+                f"ATE change {change_pct(ate, float_ate):+.2f} % (limit ±{INT8_ATE_CHANGE_PCT:g} %)" if not ate_ok
+                else "per-window error above the int8 ceilings")}
+
+
+def _candidates(ctx: ExportContext, opts: ExportOptions, calib: np.ndarray) -> dict[str, Path | str]:
+    """Convert both int8 candidates into the work folder: name -> path, or the error that stopped one."""
+    out: dict[str, Path | str] = {}
+    work = ctx.work / "litert-int8"
+    work.mkdir(parents=True, exist_ok=True)
+    step = max(1, len(calib) // STATIC_CALIB_WINDOWS)
+    for name, data in (("static", calib[::step][:STATIC_CALIB_WINDOWS]), ("dynamic", None)):
+        path = work / f"{name}.tflite"
+        try:
+            convert_int8(ctx.deploy, path, ctx.ref_x, data)
+            litert_runner(path, 1)(ctx.ref_x[:1])  # loads and runs (a static file may fail to prepare)
+            out[name] = path
+        except Exception as exc:
+            out[name] = first_line(exc)
+        ctx.say(f"{name}: " + ("converted" if isinstance(out[name], Path) else f"failed ({out[name]})"))
+    return out
+
+
+def write_litert(ctx: ExportContext, opts: ExportOptions) -> dict:
+    """The `litert` format: the fp32 `.tflite` of the 2-D graph, batch 1 (skipped without the extra)."""
+    version = litert_version()  # ToolMissing -> skipped
+    report = export_litert(ctx.deploy, ctx.path("litert"), ctx.ref_x)
+    check, tol = ctx.fixed_check("litert")
+    return {"check": check, "tolerance": tol, "runtime_version": version, "litert_export": report,
+            "_detail": f"max diff {check['max_abs_diff']:.2g}, {report['convert_seconds']:.0f} s"}
+
+
+def write_litert_int8(ctx: ExportContext, opts: ExportOptions) -> dict:
+    """The `litert-int8` format: the fastest int8 candidate that meets the int8 criterion (module docstring)."""
+    version = litert_version()
+    fp32 = ctx.built("litert")
+    calib = opts.calib_windows
+    if calib is None or len(calib) == 0:
+        raise ExportInputError("no calibration data: pass --calib DATA (a folder of RoNIN-layout sequences)")
+    window = ctx.deploy.config.window
+    held_seqs = load_sequences_for(heldout_folder(opts.heldout_dir), "held-out")
+    ate_fn = opts.ate_fn or default_ate_fn(held_seqs, window, 10, runner=lambda p: litert_runner(p, 1))
+    x, _ = ctx.search_windows(opts)
+    x = x[np.linspace(0, len(x) - 1, min(256, len(x))).round().astype(int)]
+    reference = litert_runner(fp32, 1)(x).astype(np.float64)
+    float_ate = float(ate_fn(fp32))
+    built = _candidates(ctx, opts, calib)
+    paths = {name: p for name, p in built.items() if isinstance(p, Path)}
+    latency = compare_latency({"fp32": fp32, **paths}, runs=opts.latency_runs, window=window,
+                              channels=ctx.deploy.config.in_channels) if paths else {}
+    candidates: dict[str, dict[str, Any]] = {}
+    for name, p in built.items():
+        if isinstance(p, str):
+            candidates[name] = {"meets": False, "why_not": f"conversion or loading failed: {p}"}
+            continue
+        candidates[name] = {**_judge(p, ate_fn, float_ate, x, reference), "latency": latency[name]}
+        ctx.say(f"{name}: ATE {candidates[name]['ate_change_pct']:+.2f} %, {latency[name]['median_ms']:.3f} ms"
+                + ("" if candidates[name]["meets"] else f" (fails: {candidates[name]['why_not']})"))
+    passing = [n for n in candidates if candidates[n]["meets"]]
+    report = {"converter": version, "graph_form": "mobile (export.mobile.to_mobile)", "float_ate": float_ate,
+              "ate_description": getattr(ate_fn, "description", "caller-supplied ate_fn"),
+              "fp32_latency": latency.get("fp32"), "candidates": candidates,
+              "static_calibration_windows": min(len(calib), STATIC_CALIB_WINDOWS),
+              "criterion": {"ate_change_pct_max": INT8_ATE_CHANGE_PCT, "two_sided": True,
+                            "tensor_ceiling_fraction": INT8_SEARCH_MARGIN, "then": "fastest median latency"}}
+    if not passing:
+        raise CheckFailed("litert-int8: neither int8 candidate meets the criterion (" + "; ".join(
+            f"{n}: {c['why_not']}" for n, c in candidates.items()) + ")", quantization=report)
+    chosen = min(passing, key=lambda n: candidates[n]["latency"]["median_ms"])
+    report["chosen"] = chosen
+    atomic_write(ctx.path("litert-int8"), lambda tmp: shutil.copyfile(paths[chosen], tmp))
+    basis = np.concatenate([calib] + ([x] if len(x) else []))
+    check, tolerance = measured_tolerance(ctx, basis, held_seqs, candidates[chosen]["ate_change_pct"], "litert-int8")
+    return {"check": check, "tolerance": tolerance, "runtime_version": version, "quantization": report,
+            "_detail": f"{chosen}, ATE {candidates[chosen]['ate_change_pct']:+.2f} %, "
+                       f"{candidates[chosen]['latency']['median_ms']:.3f} ms"}
