@@ -179,3 +179,29 @@ def test_a_non_tflite_file_is_not_read_as_one(tmp_path):
         return
     with pytest.raises(ValueError, match="not a TFLite flatbuffer"):
         read_contents(path, "litert")
+
+
+@needs_litert
+def test_the_runtime_streams_a_tflite_to_the_runners_trajectory(exported, tmp_path):
+    """DeadReckoner on the .tflite (its LiteRT backend, window by window) integrates to the same positions as the
+    runner's batched outputs on the same windows; window, step and rate come from the file's metadata."""
+    from tinyio_export.data.simulate import simulate_dataset
+    from tinyio_runtime import DeadReckoner
+    from tinyio_runtime.io import read_recording
+    from tinyio_runtime.reckoner import grid_segments, segment_windows
+
+    out, manifest = exported
+    (seq,) = simulate_dataset(tmp_path / "data", sequences=1, minutes=0.5, seed=5)
+    rec = read_recording(seq)
+    reckoner = DeadReckoner(out / "tinyio.tflite", rotor=rec.rotor)
+    assert (reckoner.window, reckoner.step, reckoner.rate) == (200, 10, 200.0)
+    streamed = np.concatenate([reckoner.push_many(rec.t[i:i + 200], rec.gyro[i:i + 200], rec.accel[i:i + 200],
+                                                  rec.game_rv[i:i + 200]) for i in range(0, len(rec), 200)])
+    x, stamps = segment_windows(grid_segments(rec.t, rec.gyro, rec.accel, rec.game_rv, reckoner.rate,
+                                              rotor=rec.rotor), reckoner.window, reckoner.step)
+    v = load_runner(_entry(manifest, "litert"), out)(x)
+    positions = np.cumsum(v.astype(np.float64) * reckoner.step_seconds, axis=0)
+    assert len(streamed) == len(v) > 50 and reckoner.stats.inferences == len(v)
+    np.testing.assert_allclose(streamed[:, 0], stamps)
+    assert np.abs(streamed[:, 1:] - positions).max() <= 1e-6
+    assert np.abs(positions[-1]).max() > 0.01  # it went somewhere: the comparison is not of zeros

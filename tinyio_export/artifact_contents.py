@@ -10,8 +10,8 @@ put in the wrong slot fails even when the manifest was edited to match it: the f
 * ORT format (`.ort`): the input's dims and type and the metadata, from an ONNX Runtime session;
 * TorchScript / lite (`.pt`, `.ptl`, zip archives): the `tinyio.json` extra file and the storage types the
   archive's pickles name (read as bytes, never unpickled);
-* LiteRT (`.tflite`): the input tensor's dims and type and the constant tensors' types, from the flatbuffer
-  (ai_edge_litert's schema; not read, and reported so, without the `litert` extra): int8 weights: int8;
+* LiteRT (`.tflite`): the input tensor's dims and type, the constant tensors' types and the metadata, from the
+  flatbuffer (ai_edge_litert's schema; not read, and reported so, without the `litert` extra): int8 weights: int8;
 * ExecuTorch (`.pte`): not read (reported as such).
 """
 from __future__ import annotations
@@ -131,17 +131,21 @@ def _tflite_contents(path: Path) -> dict[str, Any]:
     model = schema.ModelT.InitFromPackedBuf(data, 0)
     graph = model.subgraphs[0]
     type_names = {v: k for k, v in vars(schema.TensorType).items() if not k.startswith("_")}
+
+    def constant(buffer: Any) -> bool:  # inline data, or (files over 2 GB) data after the flatbuffer
+        return (buffer.data is not None and len(buffer.data) > 0) or (getattr(buffer, "size", 0) or 0) > 0
+
     # a constant tensor has a non-empty buffer: the weights, whose type is the file's precision
     weights = {type_names.get(t.type, str(t.type)) for t in graph.tensors
-               if t.buffer and model.buffers[t.buffer].data is not None and len(model.buffers[t.buffer].data)}
-    weights |= {type_names.get(t.type, str(t.type)) for t in graph.tensors
-                if t.buffer and (getattr(model.buffers[t.buffer], "size", 0) or 0) > 0}
+               if t.buffer and constant(model.buffers[t.buffer])}
     precision = "int8" if weights & set(_INT8_TYPES) else "fp16" if "FLOAT16" in weights else "fp32"
     inp = graph.tensors[graph.inputs[0]]
     dims = [int(d) if d > 0 else "dynamic" for d in (inp.shapeSignature if inp.shapeSignature is not None
                                                      else inp.shape)]
     return {"read": True, "precision": precision, "input_type": type_names.get(inp.type, str(inp.type)),
-            "weight_types": sorted(weights), **_shape_facts(dims), "ops": len(graph.operators), "metadata": {}}
+            "weight_types": sorted(weights), **_shape_facts(dims), "ops": len(graph.operators),
+            "metadata": {m.name.decode(): bytes(model.buffers[m.buffer].data).decode("utf-8", "replace")
+                         for m in (model.metadata or []) if m.name.decode().startswith("tinyio.")}}
 
 
 def identity_problems(entry: Mapping[str, Any], slot: Mapping[str, Any] | None, contents: Mapping[str, Any],

@@ -5,7 +5,8 @@ accel xyz m/s^2 incl. gravity, gravity-aligned frame) and returns ``velocity``
 float32 ``[batch, 2]`` (m/s, xy).  Its ONNX ``metadata_props`` carry the
 window, step, sample rate, channel order and frame (``tinyio.*`` keys).
 
-Only the standard library, numpy and onnxruntime are used here.
+Only the standard library, numpy and onnxruntime are used here; a ``.tflite`` path opens the LiteRT backend
+(:mod:`tinyio_runtime.litert`, which imports ai_edge_litert only then).
 """
 
 from __future__ import annotations
@@ -86,7 +87,8 @@ def session_options(threads: int = 1, *, optimize: bool = True) -> ort.SessionOp
 
 
 def load_session(path, providers: Optional[Sequence] = None, threads: int = 1) -> ort.InferenceSession:
-    """Open ``path`` as an ONNX Runtime session.
+    """Open ``path`` as an ONNX Runtime session (a ``.tflite`` file: a LiteRT one with the same interface,
+    ``providers`` ignored).
 
     ``threads`` sets the intra-op thread count (inter-op is always 1, sequential
     execution); ``providers`` defaults to ``["CPUExecutionProvider"]``.
@@ -99,6 +101,15 @@ def load_session(path, providers: Optional[Sequence] = None, threads: int = 1) -
     threads = int(threads)
     if threads < 1:
         raise ValueError(f"threads must be >= 1, got {threads}")
+    if path.endswith(".tflite"):
+        from .litert import LiteRTSession
+
+        try:
+            return LiteRTSession(path, threads)  # type: ignore[return-value]
+        except ImportError:
+            raise
+        except Exception as exc:
+            raise ValueError(f"cannot load LiteRT model {path}: {exc}".splitlines()[0]) from exc
     so = session_options(threads)
     if providers is None:
         providers = ["CPUExecutionProvider"]

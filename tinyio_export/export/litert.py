@@ -18,7 +18,7 @@ import shutil
 import statistics
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
 import torch
@@ -69,23 +69,48 @@ def _quiet() -> None:
     os.environ.setdefault("LITERT_TORCH_SHOW_PROGRESS", "n")  # the converter's progress tree, per step
 
 
-def _save(edge_model: Any, path: Path) -> None:
-    atomic_write(path, lambda tmp: edge_model.export(str(tmp)))
+def with_metadata(data: bytes, metadata: Mapping[str, str]) -> bytes:
+    """The flatbuffer `data` with `metadata` as its metadata entries (name -> UTF-8 bytes, as the ONNX files'
+    metadata_props), which the runtime's LiteRT backend and verify read."""
+    import flatbuffers
+    from ai_edge_litert import schema_py_generated as schema
+
+    model = schema.ModelT.InitFromPackedBuf(data, 0)
+    model.metadata = [m for m in (model.metadata or []) if not m.name.decode().startswith("tinyio.")]
+    for key, value in metadata.items():
+        buffer = schema.BufferT()
+        buffer.data = np.frombuffer(str(value).encode("utf-8"), np.uint8)
+        model.buffers.append(buffer)
+        entry = schema.MetadataT()
+        entry.name, entry.buffer = key.encode(), len(model.buffers) - 1
+        model.metadata.append(entry)
+    builder = flatbuffers.Builder(len(data) + 4096)
+    builder.Finish(model.Pack(builder), file_identifier=b"TFL3")
+    return bytes(builder.Output())
 
 
-def export_litert(deploy: nn.Module, path: Path, probe: np.ndarray) -> dict[str, Any]:
+def _save(edge_model: Any, path: Path, metadata: Mapping[str, str]) -> None:
+    def write(tmp: Path) -> None:
+        edge_model.export(str(tmp))
+        tmp.write_bytes(with_metadata(tmp.read_bytes(), metadata))
+
+    atomic_write(path, write)
+
+
+def export_litert(deploy: nn.Module, path: Path, probe: np.ndarray, metadata: Mapping[str, str]) -> dict[str, Any]:
     """Convert the 2-D graph form to an fp32 `.tflite` (batch 1), written atomically; returns its report."""
     _quiet()
     import litert_torch
 
     example = torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32))
     start = time.perf_counter()
-    _save(litert_torch.convert(_Named(to_mobile(deploy)).eval(), (), {"imu": example}), path)
+    _save(litert_torch.convert(_Named(to_mobile(deploy)).eval(), (), {"imu": example}), path, metadata)
     return {"converter": litert_version(), "graph_form": "mobile (export.mobile.to_mobile)", "batch": 1,
             "convert_seconds": round(time.perf_counter() - start, 2), "input": "imu", "output": "velocity"}
 
 
-def convert_int8(deploy: nn.Module, path: Path, probe: np.ndarray, calib: np.ndarray | None) -> None:
+def convert_int8(deploy: nn.Module, path: Path, probe: np.ndarray, calib: np.ndarray | None,
+                 metadata: Mapping[str, str]) -> None:
     """PT2E int8 of the 2-D graph: static (per-channel weights, activations calibrated on `calib`, batch 1) or,
     with `calib=None`, dynamic-range (int8 weights, activations quantized at run time)."""
     _quiet()
@@ -103,7 +128,8 @@ def convert_int8(deploy: nn.Module, path: Path, probe: np.ndarray, calib: np.nda
         for window in (calib if calib is not None else probe[:1]):
             graph(imu=torch.from_numpy(np.ascontiguousarray(window[None], dtype=np.float32)))
     graph = move_exported_model_to_eval(quantize_pt2e.convert_pt2e(graph, fold_quantize=False))
-    _save(litert_torch.convert(graph, (), {"imu": example}, quant_config=QuantConfig(pt2e_quantizer=quantizer)), path)
+    _save(litert_torch.convert(graph, (), {"imu": example}, quant_config=QuantConfig(pt2e_quantizer=quantizer)), path,
+          metadata)
 
 
 def compare_latency(paths: dict[str, Path], runs: int = 300, rounds: int = 3, warmup: int = 10,
@@ -150,7 +176,7 @@ def _candidates(ctx: ExportContext, opts: ExportOptions, calib: np.ndarray) -> d
     for name, data in (("static", calib[::step][:STATIC_CALIB_WINDOWS]), ("dynamic", None)):
         path = work / f"{name}.tflite"
         try:
-            convert_int8(ctx.deploy, path, ctx.ref_x, data)
+            convert_int8(ctx.deploy, path, ctx.ref_x, data, ctx.meta["int8"])
             litert_runner(path, 1)(ctx.ref_x[:1])  # loads and runs (a static file may fail to prepare)
             out[name] = path
         except Exception as exc:
@@ -162,7 +188,7 @@ def _candidates(ctx: ExportContext, opts: ExportOptions, calib: np.ndarray) -> d
 def write_litert(ctx: ExportContext, opts: ExportOptions) -> dict:
     """The `litert` format: the fp32 `.tflite` of the 2-D graph, batch 1 (skipped without the extra)."""
     version = litert_version()  # ToolMissing -> skipped
-    report = export_litert(ctx.deploy, ctx.path("litert"), ctx.ref_x)
+    report = export_litert(ctx.deploy, ctx.path("litert"), ctx.ref_x, ctx.meta["fp32"])
     check, tol = ctx.fixed_check("litert")
     return {"check": check, "tolerance": tol, "runtime_version": version, "litert_export": report,
             "_detail": f"max diff {check['max_abs_diff']:.2g}, {report['convert_seconds']:.0f} s"}
