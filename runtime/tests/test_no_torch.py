@@ -13,7 +13,8 @@ from onnx import TensorProto, helper, numpy_helper
 
 PKG = Path(__file__).resolve().parents[1] / "tinyio_runtime"
 ALLOWED_TOP_LEVEL = {"numpy", "onnxruntime"}
-ALLOWED_LAZY = {"h5py", "matplotlib"}  # imported inside functions only, when a feature needs them
+ALLOWED_LAZY = {"h5py", "matplotlib", "ai_edge_litert"}  # inside functions only, when a feature needs them
+# (ai_edge_litert: the optional LiteRT backend, opened only for a .tflite model)
 
 
 def _model(path):
