@@ -7,9 +7,10 @@ graph converts too, but its static full-int8 file fails to load (LiteRT's int8 S
 precomputed as constants; and XNNPACK runs 2-D convs natively. The input is named `imu`, the output `velocity`.
 
 The int8 candidates are judged as the ONNX int8 file is (verify_rules): the mean ATE on the held-out sequences
-within +-5 % of the fp32 .tflite's, and the median / p90 per-window error below `INT8_SEARCH_MARGIN` x the
-project's int8 ceilings; of those that pass, the fastest (batch 1, one thread, interleaved rounds, median) is
-kept. Both candidates' figures go into the manifest entry; when neither passes the format fails.
+within +-5 % of the fp32 .tflite's (and on verify's default trajectory crops of them, which verify judges), and
+the median / p90 per-window error below `INT8_SEARCH_MARGIN` x the project's int8 ceilings; of those that
+pass, the fastest (batch 1, one thread, interleaved rounds, median) is kept. Both candidates' figures go into
+the manifest entry; when neither passes the format fails.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..data.check_windows import WINDOW_STEP, crop_sequences
 from ..quantize import INT8_SEARCH_MARGIN, default_ate_fn
 from ..util.errors import ToolMissing, change_pct, first_line
 from ..util.files import atomic_write
@@ -39,6 +41,7 @@ if TYPE_CHECKING:
 
 INSTALL_HINT = 'pip install -c constraints.txt -e ".[litert]"'
 STATIC_CALIB_WINDOWS = 128  # windows the static candidate is calibrated on (batch 1 through histogram observers)
+VERIFY_TRAJECTORY_SECONDS = 180.0  # verify's default trajectory crops: a candidate must meet the rule there too
 
 
 def litert_version() -> str:
@@ -151,23 +154,34 @@ def compare_latency(paths: dict[str, Path], runs: int = 300, rounds: int = 3, wa
                    "runs": len(t)} for name, t in times.items()}
 
 
-def _judge(path: Path, ate_fn: Callable[[Path], float], float_ate: float, x: np.ndarray,
+def _judge(path: Path, ate_fns: dict[str, Callable[[Path], float]], float_ates: dict[str, float], x: np.ndarray,
            reference: np.ndarray) -> dict[str, Any]:
-    """One candidate's figures and whether it meets the int8 criterion (module docstring)."""
+    """One candidate's figures and whether it meets the int8 criterion (module docstring) on every ATE basis."""
     y = litert_runner(path, 1)(x)
     figures = int8_error_figures(y, reference)
     ceilings = project_bounds("int8", typical_speed(reference))
-    ate = float(ate_fn(path))
-    ate_ok = abs(change_pct(ate, float_ate)) <= INT8_ATE_CHANGE_PCT
-    spread_ok = all(figures[k] <= INT8_SEARCH_MARGIN * ceilings[k] for k in ("p50_abs", "p90_abs"))
-    return {"ate": ate, "ate_change_pct": change_pct(ate, float_ate), "error_vs_fp32": figures,
-            "size_bytes": path.stat().st_size, "meets": bool(ate_ok and spread_ok),
-            "why_not": None if ate_ok and spread_ok else (
-                f"ATE change {change_pct(ate, float_ate):+.2f} % (limit ±{INT8_ATE_CHANGE_PCT:g} %)" if not ate_ok
-                else "per-window error above the int8 ceilings")}
+    changes = {basis: change_pct(float(fn(path)), float_ates[basis]) for basis, fn in ate_fns.items()}
+    over = [f"ATE change {v:+.2f} % ({basis}; limit ±{INT8_ATE_CHANGE_PCT:g} %)" for basis, v in changes.items()
+            if not abs(v) <= INT8_ATE_CHANGE_PCT]
+    if not all(figures[k] <= INT8_SEARCH_MARGIN * ceilings[k] for k in ("p50_abs", "p90_abs")):
+        over.append("per-window error above the int8 ceilings")
+    return {"ate_change_pct": changes["held-out sequences"], "ate_change_pct_by_basis": changes,
+            "error_vs_fp32": figures, "size_bytes": path.stat().st_size, "meets": not over,
+            "why_not": "; ".join(over) or None}
 
 
-def _candidates(ctx: ExportContext, opts: ExportOptions, calib: np.ndarray) -> dict[str, Path | str]:
+def _ate_fns(opts: ExportOptions, held_seqs: list, window: int) -> dict[str, Callable[[Path], float]]:
+    """The ATE bases a candidate is judged on: the caller's `ate_fn`, or the held-out sequences (the ONNX int8
+    criterion) and verify's default trajectory crops of them (so the export writes no file verify then refuses)."""
+    if opts.ate_fn is not None:
+        return {"held-out sequences": opts.ate_fn}
+    run = lambda p: litert_runner(p, 1)  # noqa: E731
+    return {"held-out sequences": default_ate_fn(held_seqs, window, 10, runner=run),
+            "verify's trajectory crops": default_ate_fn(crop_sequences(held_seqs, VERIFY_TRAJECTORY_SECONDS, window),
+                                                        window, WINDOW_STEP, runner=run)}
+
+
+def _candidates(ctx: ExportContext, calib: np.ndarray) -> dict[str, Path | str]:
     """Convert both int8 candidates into the work folder: name -> path, or the error that stopped one."""
     out: dict[str, Path | str] = {}
     work = ctx.work / "litert-int8"
@@ -203,12 +217,12 @@ def write_litert_int8(ctx: ExportContext, opts: ExportOptions) -> dict:
         raise ExportInputError("no calibration data: pass --calib DATA (a folder of RoNIN-layout sequences)")
     window = ctx.deploy.config.window
     held_seqs = load_sequences_for(heldout_folder(opts.heldout_dir), "held-out")
-    ate_fn = opts.ate_fn or default_ate_fn(held_seqs, window, 10, runner=lambda p: litert_runner(p, 1))
+    ate_fns = _ate_fns(opts, held_seqs, window)
     x, _ = ctx.search_windows(opts)
     x = x[np.linspace(0, len(x) - 1, min(256, len(x))).round().astype(int)]
     reference = litert_runner(fp32, 1)(x).astype(np.float64)
-    float_ate = float(ate_fn(fp32))
-    built = _candidates(ctx, opts, calib)
+    float_ates = {basis: float(fn(fp32)) for basis, fn in ate_fns.items()}
+    built = _candidates(ctx, calib)
     paths = {name: p for name, p in built.items() if isinstance(p, Path)}
     latency = compare_latency({"fp32": fp32, **paths}, runs=opts.latency_runs, window=window,
                               channels=ctx.deploy.config.in_channels) if paths else {}
@@ -217,12 +231,12 @@ def write_litert_int8(ctx: ExportContext, opts: ExportOptions) -> dict:
         if isinstance(p, str):
             candidates[name] = {"meets": False, "why_not": f"conversion or loading failed: {p}"}
             continue
-        candidates[name] = {**_judge(p, ate_fn, float_ate, x, reference), "latency": latency[name]}
+        candidates[name] = {**_judge(p, ate_fns, float_ates, x, reference), "latency": latency[name]}
         ctx.say(f"{name}: ATE {candidates[name]['ate_change_pct']:+.2f} %, {latency[name]['median_ms']:.3f} ms"
                 + ("" if candidates[name]["meets"] else f" (fails: {candidates[name]['why_not']})"))
     passing = [n for n in candidates if candidates[n]["meets"]]
-    report = {"converter": version, "graph_form": "mobile (export.mobile.to_mobile)", "float_ate": float_ate,
-              "ate_description": getattr(ate_fn, "description", "caller-supplied ate_fn"),
+    report = {"converter": version, "graph_form": "mobile (export.mobile.to_mobile)", "float_ate": float_ates,
+              "ate_description": {b: getattr(fn, "description", "caller-supplied ate_fn") for b, fn in ate_fns.items()},
               "fp32_latency": latency.get("fp32"), "candidates": candidates,
               "static_calibration_windows": min(len(calib), STATIC_CALIB_WINDOWS),
               "criterion": {"ate_change_pct_max": INT8_ATE_CHANGE_PCT, "two_sided": True,
