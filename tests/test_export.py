@@ -28,6 +28,7 @@ from tinyio_export.export.torchscript import read_extra_metadata
 from tinyio_export.nets import config_to_dict
 from tinyio_export.onnx_file import METADATA_KEYS
 from tinyio_export.util import runners as runners_mod
+from tinyio_export.util.errors import ToolMissing
 from tinyio_export.util.runners import cannot_run_here
 from tinyio_export.verify import read_manifest
 
@@ -84,15 +85,17 @@ def test_every_format_is_written_and_listed(exported):
     names = [a["name"] for a in manifest["artifacts"]]
     expected = ["onnx", "ort", "torchscript", "lite", "mobile", "int8", "fp16"]
     skipped = {s["name"]: s for s in manifest["skipped"]}
-    for package, formats in (("executorch", ["executorch"]), ("coremltools", ["coreml", "coreml-fp16"])):
+    for optional, rows, says in (("executorch", ["executorch"], "executorch is not installed"),
+                                 ("litert", ["litert", "litert-int8"], "ai-edge-litert are not installed"),
+                                 ("coreml", ["coreml", "coreml-fp16"], "coremltools is not installed")):
         try:
-            __import__(package)
-            expected += formats  # installed: written and checked like the others
-            assert not set(formats) & set(skipped)
-        except ImportError:  # an optional extra: skipped, named, never a failure
-            for name in formats:
-                assert skipped[name] == {"name": name, "reason": skipped[name]["reason"], "requested_explicitly": False}
-                assert f"{package} is not installed" in skipped[name]["reason"]
+            ARTIFACTS[optional].tool()
+            expected += rows  # installed: written and checked like the others
+        except ToolMissing:
+            for row in rows:
+                entry = skipped.pop(row)
+                assert entry["requested_explicitly"] is False and says in entry["reason"]
+    assert skipped == {}
     assert names == expected, manifest["failed"]
     assert manifest["failed"] == [] and exit_code(manifest) == 0
     assert read_manifest(out) == json.loads(json.dumps(manifest))
@@ -128,8 +131,8 @@ def test_file_names_follow_the_architecture():
     names = {name: artifact_path(name, "tinyio") for name in ARTIFACTS}
     assert names == {"onnx": "tinyio.onnx", "ort": "tinyio.ort", "torchscript": "tinyio.pt", "lite": "tinyio.ptl",
                      "mobile": "tinyio.mobile.onnx", "int8": "tinyio.int8.onnx", "fp16": "tinyio.fp16.onnx",
-                     "executorch": "tinyio.pte", "coreml": "tinyio.mlpackage",
-                     "coreml-fp16": "tinyio.fp16.mlpackage"}
+                     "executorch": "tinyio.pte", "litert": "tinyio.tflite", "litert-int8": "tinyio.int8.tflite",
+                     "coreml": "tinyio.mlpackage", "coreml-fp16": "tinyio.fp16.mlpackage"}
     assert {name: artifact_path(name, "r-resnet") for name in ARTIFACTS} == {
         name: "rresnet" + path[len("tinyio"):] for name, path in names.items()}
     assert operator_config_path("tinyio") == "tinyio.required_operators.config"

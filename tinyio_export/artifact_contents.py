@@ -14,6 +14,8 @@ put in the wrong slot fails even when the manifest was edited to match it: the f
   type, the input's and output's names, shapes and types, precision (float16 conv/linear weights: fp16), the
   conv ranks, the op types, the `tinyio.*` user-defined metadata; given the checkpoint's deploy weights, the
   package's conv/linear tensors against them;
+* LiteRT (`.tflite`): the input tensor's dims and type, the constant tensors' types and the metadata, from the
+  flatbuffer (ai_edge_litert's schema; not read, and reported so, without the `litert` extra): int8 weights: int8;
 * ExecuTorch (`.pte`): not read (reported as such).
 """
 from __future__ import annotations
@@ -48,6 +50,8 @@ def read_contents(path: str | Path, runtime: str, *, config: Any = None,
         return _ort_contents(path)
     if runtime in ("torch.jit", "torch.lite"):
         return _torch_archive_contents(path)
+    if runtime == "litert":
+        return _tflite_contents(path)
     return {"read": False, "reason": f"the {runtime} format is not inspected"}
 
 
@@ -147,6 +151,35 @@ def _torch_archive_contents(path: Path) -> dict[str, Any]:
     return {"read": True, "precision": precision, "storages": sorted(storages),
             "window": int(window) if str(window).isdigit() else None,
             "metadata": {k: v for k, v in meta.items() if k.startswith("tinyio.")}}
+
+
+def _tflite_contents(path: Path) -> dict[str, Any]:
+    """Input dims / type and precision of a `.tflite`, read from its flatbuffer without running it."""
+    try:
+        from ai_edge_litert import schema_py_generated as schema
+    except ImportError:
+        return {"read": False, "reason": "the litert format is not inspected here (ai-edge-litert not installed)"}
+    data = path.read_bytes()
+    if not schema.Model.ModelBufferHasIdentifier(data, 0):
+        raise ValueError("not a TFLite flatbuffer (no TFL3 identifier)")
+    model = schema.ModelT.InitFromPackedBuf(data, 0)
+    graph = model.subgraphs[0]
+    type_names = {v: k for k, v in vars(schema.TensorType).items() if not k.startswith("_")}
+
+    def constant(buffer: Any) -> bool:  # inline data, or (files over 2 GB) data after the flatbuffer
+        return (buffer.data is not None and len(buffer.data) > 0) or (getattr(buffer, "size", 0) or 0) > 0
+
+    # a constant tensor has a non-empty buffer: the weights, whose type is the file's precision
+    weights = {type_names.get(t.type, str(t.type)) for t in graph.tensors
+               if t.buffer and constant(model.buffers[t.buffer])}
+    precision = "int8" if weights & set(_INT8_TYPES) else "fp16" if "FLOAT16" in weights else "fp32"
+    inp = graph.tensors[graph.inputs[0]]
+    dims = [int(d) if d > 0 else "dynamic" for d in (inp.shapeSignature if inp.shapeSignature is not None
+                                                     else inp.shape)]
+    return {"read": True, "precision": precision, "input_type": type_names.get(inp.type, str(inp.type)),
+            "weight_types": sorted(weights), **_shape_facts(dims), "ops": len(graph.operators),
+            "metadata": {m.name.decode(): bytes(model.buffers[m.buffer].data).decode("utf-8", "replace")
+                         for m in (model.metadata or []) if m.name.decode().startswith("tinyio.")}}
 
 
 def identity_problems(entry: Mapping[str, Any], slot: Mapping[str, Any] | None, contents: Mapping[str, Any],

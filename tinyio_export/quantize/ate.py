@@ -10,13 +10,15 @@ from tinyio_runtime.metrics import ate, ronin_trajectory
 from tinyio_runtime.ronin import make_windows
 
 from ..data.check_windows import WINDOW_STEP
-from ..util.runners import onnxruntime_runner
+from ..util.runners import Runner, onnxruntime_runner
 
 AteFn = Callable[[Path], float]
 
 
-def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = WINDOW_STEP) -> AteFn:
-    """ate_fn(onnx_path): mean ATE (m) over `sequences` of the file run on ONNX Runtime (1 thread).
+def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = WINDOW_STEP,
+                   runner: Callable[[Path], Runner] = onnxruntime_runner) -> AteFn:
+    """ate_fn(path): mean ATE (m) over `sequences` of the file run by `runner(path)` (default: ONNX Runtime,
+    1 thread).
 
     Windows by tinyio_runtime.ronin.make_windows(seq, window, step); positions by RoNIN's
     reconstruction (tinyio_runtime.metrics.ronin_trajectory from the first ground-truth position);
@@ -32,7 +34,7 @@ def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = WIND
         raise ValueError("no held-out sequence is long enough for two windows")
 
     def ate_fn(onnx_path: Path) -> float:
-        run = onnxruntime_runner(Path(onnx_path))
+        run = runner(Path(onnx_path))
         values = []
         for seq, x, starts in prepared:
             pos = ronin_trajectory(seq.ts, starts, run(x), seq.gt_pos[0, :2])
