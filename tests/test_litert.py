@@ -205,3 +205,81 @@ def test_the_runtime_streams_a_tflite_to_the_runners_trajectory(exported, tmp_pa
     np.testing.assert_allclose(streamed[:, 0], stamps)
     assert np.abs(streamed[:, 1:] - positions).max() <= 1e-6
     assert np.abs(positions[-1]).max() > 0.01  # it went somewhere: the comparison is not of zeros
+
+
+def _weight_types(data: bytes) -> list[str]:
+    """The filter tensor type of each weight-bearing op, in graph order (what dynamic-range int8 quantizes)."""
+    from ai_edge_litert import schema_py_generated as schema
+
+    from tinyio_export.quantize.tflite import WEIGHT_OPS
+
+    model = schema.ModelT.InitFromPackedBuf(data, 0)
+    graph = model.subgraphs[0]
+    ops = {v: k for k, v in vars(schema.BuiltinOperator).items() if not k.startswith("_")}
+    types = {v: k for k, v in vars(schema.TensorType).items() if not k.startswith("_")}
+    out = []
+    for op in graph.operators:
+        code = model.operatorCodes[op.opcodeIndex]
+        if ops.get(max(code.builtinCode, code.deprecatedBuiltinCode)) in WEIGHT_OPS:
+            out.append(types[graph.tensors[op.inputs[1]].type])
+    return out
+
+
+@needs_litert
+def test_the_tflite_layer_groups_are_the_models_blocks(exported, checkpoint):
+    """The groups are named after the torch modules whose weights the ops hold, in order: the same names the fp16
+    search uses (`fp16.layer_of`)."""
+    from tinyio_export import load_checkpoint
+    from tinyio_export.quantize.fp16 import layer_of
+    from tinyio_export.quantize.tflite import tflite_layer_groups
+
+    out, _ = exported
+    groups = tflite_layer_groups((out / "tinyio.tflite").read_bytes())
+    want = []
+    for name, p in load_checkpoint(checkpoint).deploy_model().named_parameters():
+        layer = layer_of(name)
+        if name.endswith("weight") and p.dim() >= 2 and (not want or want[-1] != layer):
+            want.append(layer)
+    assert [layer for layer, _ in groups] == want and want[0] == "stem" and len(want) > 5
+
+
+@needs_litert
+def test_dynamic_range_keeps_the_named_layers_float(exported):
+    from tinyio_export.quantize.tflite import quantize_dynamic, tflite_layer_groups
+
+    out, _ = exported
+    data = (out / "tinyio.tflite").read_bytes()
+    groups = tflite_layer_groups(data)
+    every = _weight_types(quantize_dynamic(data))
+    assert set(every) == {"INT8"}
+    first_two = sum(len(names) for _, names in groups[:2])
+    kept = _weight_types(quantize_dynamic(data, [n for _, names in groups[:2] for n in names]))
+    assert kept[:first_two] == ["FLOAT32"] * first_two and set(kept[first_two:]) == {"INT8"}
+
+
+@needs_litert
+def test_the_dynamic_search_keeps_layers_float_until_the_criterion_is_met(exported, tmp_path):
+    """A judge that passes only files with at least two float layers: the search stops at two, and reports the
+    attempts before it; a judge that never passes: the search stops at its limit and returns the closest file."""
+    from types import SimpleNamespace
+
+    from tinyio_export.export import litert
+
+    out, manifest = exported
+    meta = {"int8": {"tinyio.precision": "int8"}}
+    ctx = SimpleNamespace(work=tmp_path, meta=meta, say=lambda message: None)
+
+    def judge(path, need=2):
+        floats = _weight_types(path.read_bytes()).count("FLOAT32")
+        ate = 1.0 if floats >= need else 9.0 / (1 + floats)  # closer as more stay float
+        return {"ate_change_pct": ate, "ate_change_pct_by_basis": {"held-out": ate}, "meets": floats >= need,
+                "why_not": None if floats >= need else "too few float layers"}
+
+    path, figures = litert._dynamic_search(ctx, out / "tinyio.tflite", judge)
+    assert figures["meets"] and figures["float_layers"] == ["stem", "stages.0.0"]
+    assert [a["meets"] for a in figures["attempts"]] == [False, False, True]
+    assert read_contents(path, "litert")["metadata"]["tinyio.precision"] == "int8"
+
+    path, figures = litert._dynamic_search(ctx, out / "tinyio.tflite", lambda p: judge(p, need=10 ** 6))
+    assert not figures["meets"] and len(figures["attempts"]) == litert.LITERT_MAX_FLOAT_LAYERS + 1
+    assert len(figures["float_layers"]) == litert.LITERT_MAX_FLOAT_LAYERS  # the closest: the most kept float

@@ -1,10 +1,16 @@
 """LiteRT (TFLite) flatbuffers (`.tflite`): fp32, and an int8 variant chosen between static full-int8 and
-dynamic-range int8. Optional: needs the `litert` extra (litert-torch converts, ai-edge-litert runs).
+dynamic-range int8. Optional: needs the `litert` extra (litert-torch converts, ai-edge-quantizer quantizes
+dynamic-range, ai-edge-litert runs).
 
 Both files are converted from the 2-D graph form (`forms.MOBILE`, `mobile.to_mobile`), fixed batch 1: the 1-D
 graph converts too, but its static full-int8 file fails to load (LiteRT's int8 SOFTMAX wants an output scale of
 1/256, and DPAA's softmax of its two fusion logits gets another), while the 2-D form has that softmax
 precomputed as constants; and XNNPACK runs 2-D convs natively. The input is named `imu`, the output `velocity`.
+
+The static candidate is PT2E-quantized in torch and converted; ai-edge-quantizer's static int8 of the fp32 file
+fails to prepare on XNNPACK here. The dynamic-range candidate is quantized from the fp32 `.tflite`
+(`quantize.tflite`); when it misses the criterion its first layers are kept in float, one more at a time
+(the first, per-sensor stem conv is the one dynamic-range activations hurt most), until one meets it.
 
 The int8 candidates are judged as the ONNX int8 file is (verify_rules): the mean ATE on the held-out sequences
 within +-5 % of the fp32 .tflite's (and on verify's default trajectory crops of them, which verify judges), and
@@ -27,6 +33,7 @@ from torch import nn
 
 from ..data.check_windows import WINDOW_STEP, crop_sequences
 from ..quantize import INT8_SEARCH_MARGIN, default_ate_fn
+from ..quantize.tflite import quantize_dynamic, tflite_layer_groups
 from ..util.errors import ToolMissing, change_pct, first_line
 from ..util.files import atomic_write
 from ..util.runners import litert_runner
@@ -39,6 +46,7 @@ from .step import ExportOptions, FormatContext
 
 INSTALL_HINT = 'pip install -c constraints.txt -e ".[litert]"'
 STATIC_CALIB_WINDOWS = 128  # windows the static candidate is calibrated on (batch 1 through histogram observers)
+LITERT_MAX_FLOAT_LAYERS = 8  # the dynamic-range search's limit, as fp16's: beyond it the file is int8 in name only
 VERIFY_TRAJECTORY_SECONDS = 180.0  # verify's default trajectory crops: a candidate must meet the rule there too
 
 
@@ -77,6 +85,8 @@ def with_metadata(data: bytes, metadata: Mapping[str, str]) -> bytes:
     from ai_edge_litert import schema_py_generated as schema
 
     model = schema.ModelT.InitFromPackedBuf(data, 0)
+    if any((b.offset or 0) > 1 for b in model.buffers):  # repacking would drop the data after the flatbuffer
+        raise ValueError("cannot add metadata to a .tflite whose constants lie after the flatbuffer")
     model.metadata = [m for m in (model.metadata or []) if not m.name.decode().startswith("tinyio.")]
     for key, value in metadata.items():
         buffer = schema.BufferT()
@@ -110,10 +120,10 @@ def export_litert(deploy: nn.Module, path: Path, probe: np.ndarray, metadata: Ma
             "convert_seconds": round(time.perf_counter() - start, 2), "input": "imu", "output": "velocity"}
 
 
-def convert_int8(deploy: nn.Module, path: Path, probe: np.ndarray, calib: np.ndarray | None,
-                 metadata: Mapping[str, str]) -> None:
-    """PT2E int8 of the 2-D graph: static (per-channel weights, activations calibrated on `calib`, batch 1) or,
-    with `calib=None`, dynamic-range (int8 weights, activations quantized at run time)."""
+def convert_static_int8(deploy: nn.Module, path: Path, probe: np.ndarray, calib: np.ndarray,
+                        metadata: Mapping[str, str]) -> None:
+    """PT2E static int8 of the 2-D graph: per-channel int8 weights, int8 activations calibrated on `calib`
+    (batch 1), converted by litert-torch."""
     _quiet()
     import litert_torch
     from litert_torch.quantize import pt2e_quantizer as pq
@@ -122,11 +132,11 @@ def convert_int8(deploy: nn.Module, path: Path, probe: np.ndarray, calib: np.nda
 
     example = torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32))
     quantizer = pq.PT2EQuantizer().set_global(
-        pq.get_symmetric_quantization_config(is_per_channel=True, is_dynamic=calib is None))
+        pq.get_symmetric_quantization_config(is_per_channel=True, is_dynamic=False))
     graph = torch.export.export(_Named(to_mobile(deploy)).eval(), (), {"imu": example}).module()
     graph = quantize_pt2e.prepare_pt2e(graph, quantizer)
     with torch.no_grad():
-        for window in (calib if calib is not None else probe[:1]):
+        for window in calib:
             graph(imu=torch.from_numpy(np.ascontiguousarray(window[None], dtype=np.float32)))
     graph = move_exported_model_to_eval(quantize_pt2e.convert_pt2e(graph, fold_quantize=False))
     _save(litert_torch.convert(graph, (), {"imu": example}, quant_config=QuantConfig(pt2e_quantizer=quantizer)), path,
@@ -179,22 +189,48 @@ def _ate_fns(opts: ExportOptions, held_seqs: list, window: int) -> dict[str, Cal
                                                         window, WINDOW_STEP, runner=run)}
 
 
-def _candidates(ctx: FormatContext, calib: np.ndarray) -> dict[str, Path | str]:
-    """Convert both int8 candidates into the work folder: name -> path, or the error that stopped one."""
-    out: dict[str, Path | str] = {}
-    work = ctx.work / "litert-int8"
-    work.mkdir(parents=True, exist_ok=True)
+def _static_candidate(ctx: FormatContext, calib: np.ndarray) -> Path | str:
+    """Static full-int8 (PT2E, calibrated on up to `STATIC_CALIB_WINDOWS` of `calib`) in the work folder: its
+    path, or the error that stopped it (a static file may convert but fail to prepare)."""
+    path = ctx.work / "litert-int8" / "static.tflite"
+    path.parent.mkdir(parents=True, exist_ok=True)
     step = max(1, len(calib) // STATIC_CALIB_WINDOWS)
-    for name, data in (("static", calib[::step][:STATIC_CALIB_WINDOWS]), ("dynamic", None)):
-        path = work / f"{name}.tflite"
-        try:
-            convert_int8(ctx.deploy, path, ctx.ref_x, data, ctx.meta["int8"])
-            litert_runner(path, 1)(ctx.ref_x[:1])  # loads and runs (a static file may fail to prepare)
-            out[name] = path
-        except Exception as exc:
-            out[name] = first_line(exc)
-        ctx.say(f"{name}: " + ("converted" if isinstance(out[name], Path) else f"failed ({out[name]})"))
-    return out
+    try:
+        convert_static_int8(ctx.deploy, path, ctx.ref_x, calib[::step][:STATIC_CALIB_WINDOWS], ctx.meta["int8"])
+        litert_runner(path, 1)(ctx.ref_x[:1])  # loads and runs
+    except Exception as exc:
+        ctx.say(f"static: failed ({first_line(exc)})")
+        return first_line(exc)
+    return path
+
+
+def _dynamic_search(ctx: FormatContext, fp32: Path, judge: Callable[[Path], dict[str, Any]]) -> tuple[Path, dict]:
+    """Dynamic-range int8 of the fp32 file (`quantize.tflite`), keeping its first 0, 1, 2, ... layers in float
+    (up to `LITERT_MAX_FLOAT_LAYERS`) until a file meets the criterion: the first that does, else the one
+    closest to it by ATE. Returns its path and figures, with every attempt's."""
+    data = with_metadata(fp32.read_bytes(), ctx.meta["int8"])  # before: the quantizer keeps it, writing offsets
+    groups = tflite_layer_groups(data)
+    attempts: list[dict[str, Any]] = []
+    best: tuple[Path, dict[str, Any]] | None = None
+    for k in range(min(LITERT_MAX_FLOAT_LAYERS, len(groups) - 1) + 1):
+        path = ctx.work / "litert-int8" / f"dynamic-{k}.tflite"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        keep = [name for _, names in groups[:k] for name in names]
+        path.write_bytes(quantize_dynamic(data, keep))
+        figures = {**judge(path), "float_layers": [layer for layer, _ in groups[:k]]}
+        attempts.append({key: figures[key] for key in ("float_layers", "ate_change_pct_by_basis", "meets")})
+        ctx.say(f"dynamic, {k} layer(s) in float: ATE {figures['ate_change_pct']:+.2f} %"
+                + ("" if figures["meets"] else f" (fails: {figures['why_not']})"))
+        if best is None or figures["meets"] or _worst_ate(figures) < _worst_ate(best[1]):
+            best = (path, figures)
+        if figures["meets"]:
+            break
+    assert best is not None
+    return best[0], {**best[1], "attempts": attempts}
+
+
+def _worst_ate(figures: Mapping[str, Any]) -> float:
+    return max(abs(v) for v in figures["ate_change_pct_by_basis"].values())
 
 
 def write_litert(ctx: FormatContext, opts: ExportOptions) -> dict:
@@ -220,18 +256,22 @@ def write_litert_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
     x = x[np.linspace(0, len(x) - 1, min(256, len(x))).round().astype(int)]
     reference = litert_runner(fp32, 1)(x).astype(np.float64)
     float_ates = {basis: float(fn(fp32)) for basis, fn in ate_fns.items()}
-    built = _candidates(ctx, calib)
-    paths = {name: p for name, p in built.items() if isinstance(p, Path)}
+    judge = lambda p: _judge(p, ate_fns, float_ates, x, reference)  # noqa: E731
+    static = _static_candidate(ctx, calib)
+    dynamic, dynamic_figures = _dynamic_search(ctx, fp32, judge)
+    paths = {"dynamic": dynamic, **({"static": static} if isinstance(static, Path) else {})}
+    candidates: dict[str, dict[str, Any]] = {"dynamic": dynamic_figures}
+    if isinstance(static, Path):
+        candidates["static"] = judge(static)
+        ctx.say(f"static: ATE {candidates['static']['ate_change_pct']:+.2f} %"
+                + ("" if candidates["static"]["meets"] else f" (fails: {candidates['static']['why_not']})"))
+    else:
+        candidates["static"] = {"meets": False, "why_not": f"conversion or loading failed: {static}"}
     latency = compare_latency({"fp32": fp32, **paths}, runs=opts.latency_runs, window=window,
-                              channels=ctx.deploy.config.in_channels) if paths else {}
-    candidates: dict[str, dict[str, Any]] = {}
-    for name, p in built.items():
-        if isinstance(p, str):
-            candidates[name] = {"meets": False, "why_not": f"conversion or loading failed: {p}"}
-            continue
-        candidates[name] = {**_judge(p, ate_fns, float_ates, x, reference), "latency": latency[name]}
-        ctx.say(f"{name}: ATE {candidates[name]['ate_change_pct']:+.2f} %, {latency[name]['median_ms']:.3f} ms"
-                + ("" if candidates[name]["meets"] else f" (fails: {candidates[name]['why_not']})"))
+                              channels=ctx.deploy.config.in_channels)
+    for name in paths:
+        candidates[name]["latency"] = latency[name]
+        ctx.say(f"{name}: {latency[name]['median_ms']:.3f} ms (fp32 {latency['fp32']['median_ms']:.3f} ms)")
     passing = [n for n in candidates if candidates[n]["meets"]]
     report = {"converter": version, "graph_form": "mobile (export.mobile.to_mobile)", "float_ate": float_ates,
               "ate_description": {b: getattr(fn, "description", "caller-supplied ate_fn") for b, fn in ate_fns.items()},
@@ -247,6 +287,8 @@ def write_litert_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
     atomic_write(ctx.path("litert-int8"), lambda tmp: shutil.copyfile(paths[chosen], tmp))
     basis = np.concatenate([calib] + ([x] if len(x) else []))
     check, tolerance = measured_tolerance(ctx, basis, held_seqs, candidates[chosen]["ate_change_pct"], "litert-int8")
+    floats = candidates[chosen].get("float_layers")
+    label = f"{chosen} ({len(floats)} layer(s) in float)" if floats else chosen
     return {"check": check, "tolerance": tolerance, "runtime_version": version, "quantization": report,
-            "_detail": f"{chosen}, ATE {candidates[chosen]['ate_change_pct']:+.2f} %, "
+            "_detail": f"{label}, ATE {candidates[chosen]['ate_change_pct']:+.2f} %, "
                        f"{candidates[chosen]['latency']['median_ms']:.3f} ms"}

@@ -65,7 +65,7 @@ def layer_groups(model: Any) -> list[tuple[str, list[str]]]:
     groups: list[tuple[str, list[str]]] = []
     leading: list[str] = []  # nodes before the first weight (views of the input) join the first layer
     for node in model.graph.node:
-        layer = next((_layer_of(name) for name in node.input if name in weights and "." in name), None)
+        layer = next((layer_of(name) for name in node.input if name in weights and "." in name), None)
         if layer is not None and (not groups or groups[-1][0] != layer):
             groups.append((layer, leading if not groups else []))
         if groups:
@@ -75,7 +75,9 @@ def layer_groups(model: Any) -> list[tuple[str, list[str]]]:
     return groups or [("graph", leading)]
 
 
-def _layer_of(weight_name: str) -> str:
+def layer_of(weight_name: str) -> str:
+    """The layer a weight belongs to: its name up to the last numeric part (`stages.1.0.rep.fused.weight` ->
+    `stages.1.0`), else its first part (`stem.fused.weight` -> `stem`)."""
     parts = weight_name.split(".")
     numeric = [i for i, part in enumerate(parts[:-1]) if part.isdigit()]
     return ".".join(parts[:numeric[-1] + 1]) if numeric else parts[0]
