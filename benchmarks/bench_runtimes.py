@@ -86,8 +86,9 @@ def peak_gmacs() -> float:
 
 
 def rresnet_exports(workdir: Path, calib: np.ndarray) -> tuple[Path, dict]:
-    """R-ResNet (random weights, randomized BN statistics) exported to every fp32 format, and an ORT int8 (QDQ,
-    MinMax, no search: the search's ATE criterion means nothing for random weights) for timing."""
+    """R-ResNet (random weights, randomized BN statistics) exported to every fp32 format, and for timing an ORT int8
+    (QDQ, MinMax) and, with the litert extra, a LiteRT dynamic-range int8, neither searched: the searches' ATE
+    criterion means nothing for random weights."""
     import torch
 
     from tinyio_export import RResNet, save_checkpoint
@@ -110,6 +111,15 @@ def rresnet_exports(workdir: Path, calib: np.ndarray) -> tuple[Path, dict]:
                  activation_type="QUInt8", method="MinMax")
     manifest["artifacts"].append({"name": "int8", **slot("int8", "r-resnet"), "size_bytes": int8.stat().st_size,
                                   "note": "QDQ MinMax, no search (timing only)"})
+    tflite = out / artifact_path("litert", "r-resnet")
+    if tflite.exists():
+        from tinyio_export.quantize.tflite import quantize_dynamic
+
+        dynamic = out / artifact_path("litert-int8", "r-resnet")
+        dynamic.write_bytes(quantize_dynamic(tflite.read_bytes()))
+        manifest["artifacts"].append({"name": "litert-int8", **slot("litert-int8", "r-resnet"),
+                                      "size_bytes": dynamic.stat().st_size,
+                                      "note": "dynamic-range int8, every layer, no search (timing only)"})
     return out, manifest
 
 

@@ -50,18 +50,14 @@ def heldout():
 
 
 @pytest.fixture(scope="session")
-def exported(tmp_path_factory):
-    """(checkpoint, artifact dir, manifest) of one export of a small random-weight model."""
-    from tinyio_export.checkpoint import load_checkpoint
-    from tinyio_export.export import export_artifacts
+def exported():
+    """(checkpoint, artifact dir, manifest) of the session's one export of a small random-weight model (every
+    format: test_export.small_export); tests change copies of it, never the folder itself."""
+    from test_export import small_export
 
-    root = tmp_path_factory.mktemp("verify")
-    ckpt = _checkpoint(root / "small.pt")
-    out = root / "artifacts"
-    export_artifacts(load_checkpoint(ckpt), out, progress=False, ate_fn=lambda path: 1.0, latency_runs=10)
-    manifest = json.loads((out / "manifest.json").read_text())
+    _, ckpt, _, out, manifest = small_export()
     assert manifest["artifacts"], manifest
-    return ckpt, out, manifest
+    return ckpt, out, json.loads((out / "manifest.json").read_text())
 
 
 def _copy(exported, tmp_path: Path, only: tuple[str, ...] | None = ("onnx",)) -> tuple[Path, dict]:
