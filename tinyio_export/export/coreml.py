@@ -38,6 +38,7 @@ from ..util.mlpackage import weight_problems as describe_weight_problems
 from ..verify_rules import FIXED
 from .errors import CheckFailed
 from .mobile import to_mobile
+from .rewrite import checked_rewrite
 from .step import ExportOptions, FormatContext
 
 DEPLOYMENT_TARGET = "iOS15"  # the first with ML Programs (macOS 12); what coremltools 9.0 targets by default
@@ -130,10 +131,7 @@ def _export_coreml(deploy: nn.Module, path: Path, metadata: Mapping[str, str], p
 
     graph = coreml_graph(deploy)
     example = torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32))
-    with torch.no_grad():  # the rewrite itself must not change the numbers
-        rewrite_diff = float((graph(example) - deploy(example)).abs().max())
-    if rewrite_diff > 1e-4:
-        raise RuntimeError(f"the 2-D rewrite changed the output by {rewrite_diff:.3g}")
+    rewrite_diff = checked_rewrite(deploy, graph, probe[:1], "2-D rewrite", atol=1e-4)
     start = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught, quiet_coremltools() as log:
         warnings.simplefilter("always")

@@ -12,9 +12,10 @@ fails to prepare on XNNPACK here. The dynamic-range candidate is quantized from 
 (`quantize.tflite`); when it misses the criterion its first layers are kept in float, one more at a time
 (the first, per-sensor stem conv is the one dynamic-range activations hurt most), until one meets it.
 
-The int8 candidates are judged as the ONNX int8 file is (verify_rules): the mean ATE on the held-out sequences
-within +-5 % of the fp32 .tflite's (and on verify's default trajectory crops of them, which verify judges), and
-the median / p90 per-window error below `INT8_SEARCH_MARGIN` x the project's int8 ceilings; of those that
+The int8 candidates are judged by verify's int8 rules (verify_rules) with the search's margin: the mean ATE on
+the held-out sequences within +-`INT8_SEARCH_MARGIN` x 5 % of the fp32 .tflite's (and on verify's default
+trajectory crops of them, which verify judges), and the median / p90 per-window error below
+`INT8_SEARCH_MARGIN` x the project's int8 ceilings; of those that
 pass, the fastest (batch 1, one thread, interleaved rounds, median) is kept. Both candidates' figures go into
 the manifest entry; when neither passes the format fails.
 """
@@ -48,6 +49,9 @@ INSTALL_HINT = 'pip install -c constraints.txt -e ".[litert]"'
 STATIC_CALIB_WINDOWS = 128  # windows the static candidate is calibrated on (batch 1 through histogram observers)
 LITERT_MAX_FLOAT_LAYERS = 8  # the dynamic-range search's limit, as fp16's: beyond it the file is int8 in name only
 VERIFY_TRAJECTORY_SECONDS = 180.0  # verify's default trajectory crops: a candidate must meet the rule there too
+# a candidate's ATE change must stay within this, not just verify's ±5 %: verify and users judge other crops of
+# other data (dynamic-range int8 of the bundled model: -4.88 % on deploy's 60 s crops, -5.73 % on verify's 180 s)
+ATE_LIMIT_PCT = INT8_SEARCH_MARGIN * INT8_ATE_CHANGE_PCT
 
 
 def litert_version() -> str:
@@ -169,11 +173,11 @@ def _judge(path: Path, ate_fns: dict[str, Callable[[Path], float]], float_ates: 
     figures = int8_error_figures(y, reference)
     ceilings = project_bounds("int8", typical_speed(reference))
     changes = {basis: change_pct(float(fn(path)), float_ates[basis]) for basis, fn in ate_fns.items()}
-    over = [f"ATE change {v:+.2f} % ({basis}; limit ±{INT8_ATE_CHANGE_PCT:g} %)" for basis, v in changes.items()
-            if not abs(v) <= INT8_ATE_CHANGE_PCT]
+    over = [f"ATE change {v:+.2f} % ({basis}; limit ±{ATE_LIMIT_PCT:g} %)" for basis, v in changes.items()
+            if not abs(v) <= ATE_LIMIT_PCT]
     if not all(figures[k] <= INT8_SEARCH_MARGIN * ceilings[k] for k in ("p50_abs", "p90_abs")):
         over.append("per-window error above the int8 ceilings")
-    return {"ate_change_pct": changes["held-out sequences"], "ate_change_pct_by_basis": changes,
+    return {"ate_change_pct": next(iter(changes.values())), "ate_change_pct_by_basis": changes,
             "error_vs_fp32": figures, "size_bytes": path.stat().st_size, "meets": not over,
             "why_not": "; ".join(over) or None}
 
@@ -181,12 +185,11 @@ def _judge(path: Path, ate_fns: dict[str, Callable[[Path], float]], float_ates: 
 def _ate_fns(opts: ExportOptions, held_seqs: list, window: int) -> dict[str, Callable[[Path], float]]:
     """The ATE bases a candidate is judged on: the caller's `ate_fn`, or the held-out sequences (the ONNX int8
     criterion) and verify's default trajectory crops of them (so the export writes no file verify then refuses)."""
-    if opts.ate_fn is not None:
-        return {"held-out sequences": opts.ate_fn}
-    run = lambda p: litert_runner(p, 1)  # noqa: E731
-    return {"held-out sequences": default_ate_fn(held_seqs, window, 10, runner=run),
+    if opts.ate_fn is not None:  # e.g. deploy's, on the crops its verify judges
+        return {"the caller's ate_fn": opts.ate_fn}
+    return {"held-out sequences": default_ate_fn(held_seqs, window, 10),
             "verify's trajectory crops": default_ate_fn(crop_sequences(held_seqs, VERIFY_TRAJECTORY_SECONDS, window),
-                                                        window, WINDOW_STEP, runner=run)}
+                                                        window, WINDOW_STEP)}
 
 
 def _static_candidate(ctx: FormatContext, calib: np.ndarray) -> Path | str:
@@ -277,7 +280,8 @@ def write_litert_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
               "ate_description": {b: getattr(fn, "description", "caller-supplied ate_fn") for b, fn in ate_fns.items()},
               "fp32_latency": latency.get("fp32"), "candidates": candidates,
               "static_calibration_windows": min(len(calib), STATIC_CALIB_WINDOWS),
-              "criterion": {"ate_change_pct_max": INT8_ATE_CHANGE_PCT, "two_sided": True,
+              "criterion": {"ate_change_pct_max": ATE_LIMIT_PCT, "verify_ate_change_pct_max": INT8_ATE_CHANGE_PCT,
+                            "two_sided": True,
                             "tensor_ceiling_fraction": INT8_SEARCH_MARGIN, "then": "fastest median latency"}}
     if not passing:
         raise CheckFailed("litert-int8: neither int8 candidate meets the criterion (" + "; ".join(

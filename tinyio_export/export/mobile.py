@@ -26,6 +26,7 @@ from ..nets.dpaa import DPAA, TemporalPool
 from ..nets.layers import conv2d_from_conv1d, maxpool2d_from_maxpool1d
 from ..onnx_file import check_io_contract, finish_onnx
 from .onnx import simplify, torch_to_onnx
+from .rewrite import checked_rewrite
 from .step import ExportOptions, FormatContext
 
 _UNSUPPORTED_1D = (
@@ -171,10 +172,7 @@ def export_mobile(deploy: nn.Module, path: Path, metadata: Mapping[str, str], pr
     config = deploy.config
     mobile = to_mobile(deploy)
     example = torch.from_numpy(np.ascontiguousarray(probe[:1], dtype=np.float32))
-    with torch.no_grad():  # the rewrite itself must not change the numbers
-        rewrite_diff = float((mobile(example) - deploy(example)).abs().max())
-    if rewrite_diff > 1e-4:
-        raise RuntimeError(f"the 2-D rewrite changed the output by {rewrite_diff:.3g}")
+    rewrite_diff = checked_rewrite(deploy, mobile, probe[:1], "2-D rewrite", atol=1e-4)
     warnings_out: list[str] = []
     raw = torch_to_onnx(mobile, example, workdir / "mobile_raw.onnx", dynamic_batch=False, warnings_out=warnings_out)
     simplified, simp = simplify(raw, probe, fixed_batch=1)

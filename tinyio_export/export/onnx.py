@@ -31,6 +31,7 @@ from ..onnx_file import (
 )
 from ..util.runs import ort_session, run_onnx
 from .cpu_form import to_cpu_form
+from .rewrite import checked_rewrite
 from .step import ExportOptions, FormatContext
 
 
@@ -201,13 +202,8 @@ def export_onnx(deploy: nn.Module, path: Path, metadata: Mapping[str, str], prob
     example = torch.from_numpy(np.ascontiguousarray(probe[:2], dtype=np.float32))
     graph_model = deploy if form == PLAIN else to_cpu_form(deploy, form)
     rewrite_diff = 0.0
-    if graph_model is not deploy:  # the rewrite must not change the numbers
-        with torch.no_grad():
-            x = torch.from_numpy(np.ascontiguousarray(probe, dtype=np.float32))
-            reference = deploy(x)
-            rewrite_diff = float((graph_model(x) - reference).abs().max())
-        if rewrite_diff > 1e-5 * (1.0 + float(reference.abs().max())):
-            raise ExportError(f"the CPU graph form changed the output by {rewrite_diff:.3g}")
+    if graph_model is not deploy:
+        rewrite_diff = checked_rewrite(deploy, graph_model, probe, "CPU graph form", atol=1e-5, rtol=1e-5)
     raw = torch_to_onnx(graph_model, example, workdir / "raw.onnx", dynamic_batch=True, warnings_out=warnings_out)
     rename_batch_dim(raw)
     simplified, simp = simplify(raw, probe, fixed_batch=None)

@@ -1,4 +1,4 @@
-"""The int8 search's acceptance criterion: the mean ATE of an ONNX file on held-out sequences."""
+"""The int8 searches' acceptance criterion: the mean ATE of a model file on held-out sequences."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,15 +10,15 @@ from tinyio_runtime.metrics import ate, ronin_trajectory
 from tinyio_runtime.ronin import make_windows
 
 from ..data.check_windows import WINDOW_STEP
-from ..util.runners import Runner, onnxruntime_runner
+from ..util.runners import Runner, file_runner
 
 AteFn = Callable[[Path], float]
 
 
 def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = WINDOW_STEP,
-                   runner: Callable[[Path], Runner] = onnxruntime_runner) -> AteFn:
-    """ate_fn(path): mean ATE (m) over `sequences` of the file run by `runner(path)` (default: ONNX Runtime,
-    1 thread).
+                   runner: Callable[[Path], Runner] = file_runner) -> AteFn:
+    """ate_fn(path): mean ATE (m) over `sequences` of the file run by `runner(path)` (default: by the file's
+    suffix, so one criterion judges an `.onnx` on ONNX Runtime, 1 thread, and a `.tflite` on LiteRT).
 
     Windows by tinyio_runtime.ronin.make_windows(seq, window, step); positions by RoNIN's
     reconstruction (tinyio_runtime.metrics.ronin_trajectory from the first ground-truth position);
@@ -33,8 +33,8 @@ def default_ate_fn(sequences: Sequence[Any], window: int = 200, step: int = WIND
     if not prepared:
         raise ValueError("no held-out sequence is long enough for two windows")
 
-    def ate_fn(onnx_path: Path) -> float:
-        run = runner(Path(onnx_path))
+    def ate_fn(path: Path) -> float:
+        run = runner(Path(path))
         values = []
         for seq, x, starts in prepared:
             pos = ronin_trajectory(seq.ts, starts, run(x), seq.gt_pos[0, :2])

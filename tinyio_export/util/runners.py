@@ -160,6 +160,20 @@ _RUNTIMES: dict[str, Callable[..., Runner]] = {
 }
 
 
+_BY_SUFFIX = {".onnx": "onnxruntime", ".ort": "onnxruntime", ".pt": "torch.jit", ".ptl": "torch.lite",
+              ".pte": "executorch", ".mlpackage": "coreml", ".tflite": "litert"}
+
+
+def file_runner(path: Path) -> Runner:
+    """The runner of a model file by its suffix, at the batch the file takes (`.onnx` / `.ort`: ONNX Runtime, one
+    thread; `.tflite`: LiteRT; ...): what a search's ATE criterion runs a candidate of any format with."""
+    runtime = _BY_SUFFIX.get(Path(path).suffix.lower())
+    if runtime is None:
+        raise ValueError(f"{path}: no runtime runs {Path(path).suffix or 'files without a suffix'} files; "
+                         f"known: {', '.join(_BY_SUFFIX)}")
+    return _RUNTIMES[runtime](Path(path), None)
+
+
 def load_runner(artifact_entry: Mapping[str, Any], directory: str | Path) -> Runner:
     """The callable that runs one manifest artifact (`path` is relative to `directory`) in its runtime."""
     runtime = artifact_entry.get("runtime")
