@@ -104,9 +104,7 @@ class DPAA2d(nn.Module):
         mean_c = F.avg_pool2d(xt, (channels, 1))  # [B, 1, 1, L]
         max_c = F.max_pool2d(xt, (channels, 1))  # [B, 1, 1, L]
         w_t = torch.sigmoid(self.temporal(torch.cat([mean_c, max_c], dim=1)))
-        # the weights mixed first ([B, C, 1, 1] + [B, 1, 1, L]), then one product with x: two full-size ops, not
-        # five (0.99 -> 0.90 ms for the bundled model's .tflite, docs/performance.md)
-        return x * (w_c * self.alpha + w_t * self.beta)
+        return self.alpha * (x * w_c) + self.beta * (x * w_t)
 
 
 class StreamlinedDPAA(nn.Module):
