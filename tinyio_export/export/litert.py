@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import statistics
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -38,6 +37,7 @@ from ..quantize.tflite import quantize_dynamic, tflite_layer_groups
 from ..util.errors import ToolMissing, change_pct, first_line
 from ..util.files import atomic_write
 from ..util.runners import litert_runner
+from ..util.timing import interleaved_times
 from ..verify_rules import INT8_ATE_CHANGE_PCT, int8_error_figures, project_bounds, typical_speed
 from .errors import CheckFailed, ExportInputError
 from .inputs import heldout_folder, load_sequences_for
@@ -152,18 +152,11 @@ def compare_latency(paths: dict[str, Path], runs: int = 300, rounds: int = 3, wa
     """Batch-1, one-thread latency (ms) of each `.tflite` on LiteRT with XNNPACK, in interleaved rounds."""
     x = np.random.default_rng(0).normal(size=(1, channels, window)).astype(np.float32)
     runners = {name: litert_runner(p, 1) for name, p in paths.items()}
-    for run in runners.values():
-        for _ in range(warmup):
-            run(x)
-    times: dict[str, list[float]] = {name: [] for name in runners}
-    for _ in range(rounds):
-        for name, run in runners.items():
-            for _ in range(max(1, runs // rounds)):
-                t0 = time.perf_counter()
-                run(x)
-                times[name].append((time.perf_counter() - t0) * 1e3)
-    return {name: {"median_ms": round(statistics.median(t), 4), "p90_ms": round(float(np.percentile(t, 90)), 4),
-                   "runs": len(t)} for name, t in times.items()}
+    seconds = interleaved_times({name: (lambda run=run: run(x)) for name, run in runners.items()}, rounds=rounds,
+                                runs_per_round=max(1, runs // rounds), warmup=warmup)
+    ms = {name: np.asarray(t) * 1e3 for name, t in seconds.items()}
+    return {name: {"median_ms": round(float(np.median(t)), 4), "p90_ms": round(float(np.percentile(t, 90)), 4),
+                   "runs": len(t)} for name, t in ms.items()}
 
 
 def _judge(path: Path, ate_fns: dict[str, Callable[[Path], float]], float_ates: dict[str, float], x: np.ndarray,
