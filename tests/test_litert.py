@@ -102,6 +102,8 @@ def test_both_files_are_written_checked_and_listed(exported):
     assert _entry(manifest, "litert")["export_check"]["max_abs_diff"] <= 1e-4
     q = _entry(manifest, "litert-int8")["quantization"]
     assert set(q["candidates"]) == {"static", "dynamic"} and q["chosen"] in q["candidates"]
+    # both candidates were built and timed: a graph form the static converter rejects would lose a candidate
+    assert all("latency" in c for c in q["candidates"].values()), q["candidates"]["static"].get("why_not")
     chosen = q["candidates"][q["chosen"]]
     assert chosen["meets"] and chosen["latency"]["median_ms"] > 0 and chosen["error_vs_fp32"]["max_abs"] >= 0
     faster = [n for n, c in q["candidates"].items() if c["meets"]]
