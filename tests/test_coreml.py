@@ -74,6 +74,13 @@ def _write_manifest(directory: Path, manifest: dict) -> None:
     (directory / "manifest.json").write_text(json.dumps(manifest, indent=2))
 
 
+def _rehash(directory: Path, manifest: dict, name: str) -> None:
+    """The manifest edited to the `name` package's current hash and size, as a tamperer would."""
+    package = directory / _entry(manifest, name)["path"]
+    _entry(manifest, name).update(sha256=artifact_sha256(package), size_bytes=artifact_size(package))
+    _write_manifest(directory, manifest)
+
+
 def _weight_data_offset(package: Path, const_name: str) -> int:
     """Where in weights/weight.bin the data of the const `const_name` starts (MIL blob storage: the op's offset
     points at a 64-byte record: sentinel u32, dtype u32, size u64, data offset u64)."""
@@ -278,10 +285,7 @@ def test_a_flipped_byte_in_the_weight_file_fails_verify(exported, tmp_path):
     contents = result.check("contents")
     assert contents.status == "failed"
     assert "weight tensor(s) differ from the model's (net_stem_fused_weight: element 0" in contents.message
-    # the manifest edited to the tampered package's hash: the weights still give it away
-    entry = _entry(manifest, "coreml")
-    entry.update(sha256=artifact_sha256(package), size_bytes=artifact_size(package))
-    _write_manifest(art, manifest)
+    _rehash(art, manifest, "coreml")  # the manifest edited to the tampered package's hash: the weights still tell
     report = verify(ckpt, art, require="coreml", names=["coreml"], budget=False, **FAST)
     result = next(a for a in report.artifacts if a.name == "coreml")
     assert result.check("file").status == "passed" and result.check("contents").status == "failed"
@@ -294,9 +298,7 @@ def test_the_fp16_package_tampered_fails_too(exported, tmp_path):
     art, manifest = _copy(exported, tmp_path)
     package = art / "tinyio.fp16.mlpackage"
     _flip_weight_byte(package, "net_head_fc_6_weight_to_fp16", 1)
-    entry = _entry(manifest, "coreml-fp16")
-    entry.update(sha256=artifact_sha256(package), size_bytes=artifact_size(package))
-    _write_manifest(art, manifest)
+    _rehash(art, manifest, "coreml-fp16")
     report = verify(ckpt, art, require="coreml-fp16", names=["coreml-fp16"], budget=False, **FAST)
     contents = next(a for a in report.artifacts if a.name == "coreml-fp16").check("contents")
     assert contents.status == "failed" and "net_head_fc_6_weight" in contents.message

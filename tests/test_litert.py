@@ -161,12 +161,9 @@ def test_an_int8_tflite_in_the_fp32_slot_fails_the_contents_check(exported, chec
     art = tmp_path / "artifacts"
     shutil.copytree(out, art)
     shutil.copyfile(art / "tinyio.int8.tflite", art / "tinyio.tflite")
-    manifest = json.loads((art / "manifest.json").read_text())
+    manifest = json.loads((art / "manifest.json").read_text())  # hashed anew: only the contents check is left
     entry = _entry(manifest, "litert")
     entry["sha256"], entry["size_bytes"] = file_sha256(art / "tinyio.tflite"), (art / "tinyio.tflite").stat().st_size
-    for f in manifest.get("files", []):
-        if f.get("path") == "tinyio.tflite":
-            f["sha256"], f["size_bytes"] = entry["sha256"], entry["size_bytes"]
     (art / "manifest.json").write_text(json.dumps(manifest, indent=2))
     report = verify(checkpoint, art, data=heldout, budget=False, names=["litert"], **FAST)
     contents = report.artifacts[0].check("contents")
