@@ -208,21 +208,26 @@ def _dynamic_search(ctx: FormatContext, fp32: Path, judge: Callable[[Path], dict
     groups = tflite_layer_groups(data)
     attempts: list[dict[str, Any]] = []
     best: tuple[Path, dict[str, Any]] | None = None
+    work = ctx.work / "litert-int8"
+    work.mkdir(parents=True, exist_ok=True)
     for k in range(min(LITERT_MAX_FLOAT_LAYERS, len(groups) - 1) + 1):
-        path = ctx.work / "litert-int8" / f"dynamic-{k}.tflite"
-        path.parent.mkdir(parents=True, exist_ok=True)
+        path = work / f"dynamic-{k}.tflite"
         keep = [name for _, names in groups[:k] for name in names]
         path.write_bytes(quantize_dynamic(data, keep))
         figures = {**judge(path), "float_layers": [layer for layer, _ in groups[:k]]}
         attempts.append({key: figures[key] for key in ("float_layers", "ate_change_pct_by_basis", "meets")})
-        ctx.say(f"dynamic, {k} layer(s) in float: ATE {figures['ate_change_pct']:+.2f} %"
-                + ("" if figures["meets"] else f" (fails: {figures['why_not']})"))
+        ctx.say(f"dynamic, {k} layer(s) in float: {_outcome(figures)}")
         if best is None or figures["meets"] or _worst_ate(figures) < _worst_ate(best[1]):
             best = (path, figures)
         if figures["meets"]:
             break
     assert best is not None
     return best[0], {**best[1], "attempts": attempts}
+
+
+def _outcome(figures: Mapping[str, Any]) -> str:
+    """A candidate's ATE change, and why it fails when it does (the progress line)."""
+    return f"ATE {figures['ate_change_pct']:+.2f} %" + ("" if figures["meets"] else f" (fails: {figures['why_not']})")
 
 
 def _worst_ate(figures: Mapping[str, Any]) -> float:
@@ -259,8 +264,7 @@ def write_litert_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
     candidates: dict[str, dict[str, Any]] = {"dynamic": dynamic_figures}
     if isinstance(static, Path):
         candidates["static"] = judge(static)
-        ctx.say(f"static: ATE {candidates['static']['ate_change_pct']:+.2f} %"
-                + ("" if candidates["static"]["meets"] else f" (fails: {candidates['static']['why_not']})"))
+        ctx.say(f"static: {_outcome(candidates['static'])}")
     else:
         candidates["static"] = {"meets": False, "why_not": f"conversion or loading failed: {static}"}
     latency = compare_latency({"fp32": fp32, **paths}, runs=opts.latency_runs, window=window,
