@@ -3,6 +3,8 @@
 Every command that writes (export, deploy, fuse, train, simulate, verify's reports) goes through
 `guarded_output(target, ...)`, which, before any work:
 
+* (called by each command first, `refuse_overlaps`) refuses an output that is, contains or lies inside one of
+  the command's inputs or the folder it checks (`export d/my.pt --out d --force` would delete the checkpoint);
 * refuses a target that is a symlink or a mount point (the finished output is renamed into place, which
   would replace the link by a folder or fail with EBUSY after all the work), or whose folder is not
   writable;
@@ -28,7 +30,9 @@ import socket
 import sys
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Iterable, Iterator, Mapping
+
+from tinyio_runtime.overlap import overlap_problem
 
 from .util.files import atomic_write
 
@@ -72,6 +76,18 @@ def describe_write_error(exc: BaseException, target: Path) -> str:
         lines = str(exc).strip().splitlines()
         reason, where = (lines[0][:200] if lines else type(exc).__name__), target
     return f"cannot write {target}: {reason} ({where}); nothing was written"
+
+
+def refuse_overlaps(outputs: Mapping[str, str | os.PathLike | None],
+                    inputs: Mapping[str, str | os.PathLike | None]) -> None:
+    """OutputError (exit 2, one line) when an output is, contains or lies inside an input or another output.
+
+    The one rule every command applies before any work (`tinyio_runtime.overlap`, which `tinyio-reckon` uses
+    too): `outputs` flag -> path, `inputs` what it is -> path; None values are options not given.
+    """
+    problem = overlap_problem(outputs, inputs)
+    if problem is not None:
+        raise OutputError(problem)
 
 
 def check_output_path(target: Path, *, directory: bool, in_place: bool = False) -> None:

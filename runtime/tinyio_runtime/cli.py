@@ -32,6 +32,7 @@ import numpy as np
 from . import metrics, timebase
 from .io import RecordingError, read_recording, write_trajectory_csv
 from .model import ModelMetadataError
+from .overlap import overlap_problem
 from .reckoner import DeadReckoner
 from .replay import replay
 
@@ -159,6 +160,9 @@ def main(argv: Optional[List[str]] = None) -> int:
         return _error("--max-gap must be a finite number > 0")
     if args.rate is not None and not (args.rate > 0 and args.rate < float("inf")):
         return _error("--rate must be a finite number > 0")
+    if clash := overlap_problem({"--out": args.out, "--plot": args.plot}, {"the model": args.model,
+                                                                              "the input": args.input}):
+        return _error(clash)  # an output never overwrites the model or the recording (tinyio_runtime.overlap)
 
     try:
         rec = read_recording(args.input)

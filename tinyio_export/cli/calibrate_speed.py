@@ -10,7 +10,7 @@ from ..evaluate import torch_predictor
 from ..profile import count_params
 from ..speed_gain import SpeedGainError, apply_speed_gain, fit_speed_gain
 from ..util.errors import EXIT_OK, UsageError
-from ..writes import guarded_output
+from ..writes import guarded_output, refuse_overlaps
 from .args import add_file_output_arguments, dump_json, int_at_least, new_output_file
 from .train import load_sources
 
@@ -41,6 +41,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Fit the speed gain on the walks of --data and write the calibrated checkpoint."""
+    refuse_overlaps({"--out": args.out}, {"the checkpoint": args.checkpoint,
+                                          **{f"the data {d}": d for d in args.data}})
     out = new_output_file(args.out, "--out", args.force)
     ckpt = load_checkpoint(args.checkpoint, window=args.window)
     sources = load_sources(args.data)

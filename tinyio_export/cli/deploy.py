@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 
+from ..export import export_inputs
 from ..pipeline import deploy
 from ..report import format_terminal
 from ..util.errors import EXIT_CHECK_FAILED, EXIT_OK
+from ..writes import refuse_overlaps
 from .args import add_window_argument, dump_json, finite_float, format_list
 
 NAME = "deploy"
@@ -44,6 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the whole deploy job and print its tables; exit 1 when a check failed."""
+    refuse_overlaps({"--out": args.out}, export_inputs(args.checkpoint, args.calib, args.data))
     formats = format_list(args.formats)
     result = deploy(
         args.checkpoint,

@@ -8,10 +8,11 @@ import sys
 
 from ..checkpoint import load_checkpoint
 from ..console import table
-from ..export import ExportInputError, exit_code, export_artifacts
+from ..export import ExportInputError, exit_code, export_artifacts, export_inputs
 from ..export.formats import FORMATS
 from ..export.mobile import NNAPI_DEPRECATION
 from ..util.errors import EXIT_UNUSABLE
+from ..writes import refuse_overlaps
 from .args import add_window_argument, int_at_least
 
 NAME = "export"
@@ -108,6 +109,7 @@ def summary(manifest: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Export every requested format into --out and print the summary; exit as `export.exit_code`."""
+    refuse_overlaps({"--out": args.out}, export_inputs(args.checkpoint, args.calib, args.heldout))
     checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
         manifest = export_artifacts(

@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 
 from ..checkpoint import load_checkpoint, save_checkpoint
+from ..paths import bundled_checkpoint
 from ..profile import count_params
 from ..util.errors import EXIT_OK
-from ..writes import guarded_output
+from ..writes import guarded_output, refuse_overlaps
 from .args import add_file_output_arguments, dump_json, new_output_file
 
 NAME = "fuse"
@@ -24,6 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the deploy-form checkpoint of --checkpoint."""
+    refuse_overlaps({"--out": args.out}, {"the checkpoint": args.checkpoint or bundled_checkpoint()})
     out = new_output_file(args.out, "--out", args.force)
     ckpt = load_checkpoint(args.checkpoint, window=args.window)
 

@@ -12,6 +12,7 @@ from ..checkpoint import load_checkpoint
 from ..data.training_set import DataSourceError, find_sources, windows_of
 from ..train import TrainSettings, train
 from ..util.errors import EXIT_OK, UsageError
+from ..writes import refuse_overlaps
 from .args import dump_json, finite_float, int_at_least, output_file
 
 NAME = "train"
@@ -65,6 +66,8 @@ def load_sources(paths: list[str]) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Train (or fine-tune) on --data, validated on --val-data, and write the best checkpoint."""
+    refuse_overlaps({"--out": args.out}, {"--init": args.init, **{f"the data {d}": d for d in
+                                                                   [*args.data, *(args.val_data or [])]}})
     out = output_file(args.out, "--out", parent_made=True)
     sources = load_sources(args.data)
     if args.val_data:

@@ -9,12 +9,15 @@ from ..checkpoint import load_checkpoint
 from ..export.formats import DEFAULT_REQUIRED
 from ..util.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
 from ..verify import VerifyInputError, verify
-from ..writes import atomic_write_text
+from ..writes import atomic_write_text, refuse_overlaps
 from .args import add_window_argument, finite_float, int_at_least, output_file
 
 
 def run(args: Any) -> int:
     """Verify the export folder against the checkpoint; exit 0 passed, 1 a check failed."""
+    refuse_overlaps({"--junit": args.junit, "--report": args.report},
+                    {"the checkpoint": args.checkpoint, "the artifact folder it checks": args.artifact_dir,
+                     "the data": args.data, "the budget": args.budget})
     for flag, path in (("--junit", args.junit), ("--report", args.report)):
         if path:
             output_file(path, flag, parent_made=True)  # a directory is refused before the checks run, not after

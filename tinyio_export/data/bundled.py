@@ -36,12 +36,18 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "tinyio-export"
 
 
-def bundled_sequences_dir(split: str = "heldout") -> Path:
-    """The folder of the split's RoNIN-layout sequences, simulated on first use (a few seconds)."""
+def bundled_split_path(split: str = "heldout") -> Path:
+    """Where the split's sequences are cached (nothing is simulated: see `bundled_sequences_dir`)."""
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; expected one of {sorted(SPLITS)}")
     s = SPLITS[split]
-    target = cache_dir() / f"sim-v{SIMULATOR_VERSION}-{split}-seed{s.seed}-n{s.sequences}-m{s.minutes:g}"
+    return cache_dir() / f"sim-v{SIMULATOR_VERSION}-{split}-seed{s.seed}-n{s.sequences}-m{s.minutes:g}"
+
+
+def bundled_sequences_dir(split: str = "heldout") -> Path:
+    """The folder of the split's RoNIN-layout sequences, simulated on first use (a few seconds)."""
+    target = bundled_split_path(split)
+    s = SPLITS[split]
     if (target / ".complete").is_file():
         return target
     target.parent.mkdir(parents=True, exist_ok=True)

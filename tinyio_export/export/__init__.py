@@ -11,9 +11,9 @@ export job), `context` (its shared state and the loop over FORMATS), one module 
 from __future__ import annotations
 
 from ..util.runners import load_runner
-from .artifacts import estimate_export_bytes, exit_code, export_artifacts
+from .artifacts import estimate_export_bytes, exit_code, export_artifacts, export_inputs
 from .errors import CheckFailed, ExportInputError
 from .formats import FORMATS, artifact_path
 
 __all__ = ["export_artifacts", "exit_code", "estimate_export_bytes", "ExportInputError", "CheckFailed", "FORMATS",
-           "artifact_path", "load_runner"]
+           "artifact_path", "load_runner", "export_inputs"]

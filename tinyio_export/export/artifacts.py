@@ -19,10 +19,12 @@ import numpy as np
 import torch
 
 from ..checkpoint import Checkpoint, load_checkpoint
+from ..data.bundled import bundled_split_path
 from ..data.check_windows import WINDOW_STEP
 from ..nets import config_to_dict
+from ..paths import bundled_checkpoint
 from ..quantize import calibration_windows
-from ..writes import check_free_space, guarded_output
+from ..writes import check_free_space, guarded_output, refuse_overlaps
 from . import manifest as mf
 from .conformance import write_conformance_kit
 from .context import ExportContext
@@ -74,6 +76,17 @@ def _swap_in(staging: Path, out: Path) -> None:
         os.replace(staging, out)
 
 
+def export_inputs(checkpoint: Any, calib_dir: Any = None, heldout_dir: Any = None) -> dict[str, Any]:
+    """What an export reads (what its --out must not be, contain or lie inside): the checkpoint and the data."""
+    if isinstance(checkpoint, Checkpoint):
+        path = checkpoint.path
+    else:
+        path = checkpoint if checkpoint is not None else bundled_checkpoint()
+    return {"the checkpoint": path,
+            "the calibration data": calib_dir if calib_dir is not None else bundled_split_path("calib"),
+            "the held-out data": heldout_dir if heldout_dir is not None else bundled_split_path("heldout")}
+
+
 def export_artifacts(checkpoint: Any, out_dir: str | os.PathLike, formats: Sequence[str] | str | None = None,
                      calib_dir: str | os.PathLike | None = None, force: bool = False,
                      ate_fn: Callable[[Path], float] | None = None, progress: bool = True, *,
@@ -94,6 +107,7 @@ def export_artifacts(checkpoint: Any, out_dir: str | os.PathLike, formats: Seque
     except ValueError as exc:
         raise ExportInputError(str(exc)) from None
     out = Path(out_dir)
+    refuse_overlaps({"--out": out}, export_inputs(checkpoint, calib_dir, heldout_dir))
     with guarded_output(out, directory=True):  # symlink, mount point, read-only, a live export; stale staging
         _prepare_out(out, force)
         ckpt = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
