@@ -88,7 +88,7 @@ def test_non_finite_samples_and_gaps_hold_the_orientation():
     t[1000:] += 5.0  # a 5 s gap: nothing integrated across it
     est = O.six_axis_orientation(t, gyro, accel)
     assert np.all(np.isfinite(est))
-    assert np.max(O.tilt_error_deg(est, q)) < 0.5
+    assert np.max(O.tilt_error_deg(est, q)[t > 2.0]) < 0.5  # after the warm-up (the biased gyro's 2 s)
 
 
 def test_shape_errors_raise_value_error():
@@ -143,3 +143,20 @@ def test_6axis_replaces_the_phones_orientation_and_carries_the_rotor():
 def test_unknown_mode_raises():
     with pytest.raises(ValueError, match="auto, phone, 6axis"):
         O.resolve_orientation(_recording(None), "9axis")
+
+
+def test_block_wise_correction_matches_the_per_sample_filter():
+    t, gyro, accel, q = _motion(40.0, still_seconds=3.0)
+    per_sample = O.six_axis_orientation(t, gyro, accel, block=1)
+    blocked = O.six_axis_orientation(t, gyro, accel)  # 8 samples a block at 200 Hz
+    assert np.max(O.tilt_error_deg(blocked, per_sample)) < 0.3
+    assert np.ptp(O.relative_yaw_deg(blocked, per_sample)) < 0.3
+
+
+def test_a_start_in_motion_takes_gravity_from_the_world_frame_mean():
+    # tumbling and walking from the first sample: a device-frame mean of |a| would be tilted
+    t, gyro, accel, q = _motion(10.0, still_seconds=0.0, bias=[0.0, 0.0, 0.0])
+    est = O.six_axis_orientation(t, gyro, accel, kp=0.0, ki=0.0)  # the initial tilt alone, then the gyro
+    naive = O.tilt_quat(accel[: int(RATE)].mean(axis=0))
+    assert O.tilt_error_deg(est[:1], q[:1])[0] < 1.0
+    assert O.tilt_error_deg(naive[None], q[:1])[0] > 2.0 * O.tilt_error_deg(est[:1], q[:1])[0]

@@ -9,8 +9,8 @@ no orientation at all (raw iPhone CoreMotion exports, research sets, phones with
 The filter is Mahony's nonlinear complementary filter (Mahony, Hamel, Pflimlin 2008, "explicit
 complementary filter") with three additions phones need:
 
-* **initialisation** from the mean of the first :data:`INIT_SECONDS` of accelerometer samples (tilt; yaw 0),
-  then a high gain for :data:`WARMUP_SECONDS` so a start in motion still converges;
+* **initialisation** from the mean of the first :data:`INIT_SECONDS` of accelerometer samples, each turned
+  by the gyro into the first sample's frame (tilt; yaw 0), then a high gain for :data:`WARMUP_SECONDS`;
 * **an accelerometer gate**: the correction is weighted by how close ``|a|`` is to g (full weight within
   :data:`GATE_FULL`, none beyond :data:`GATE_ZERO`), because walking and running shake the phone and the
   accelerometer then measures more than gravity; a small proportional gain (:data:`KP`, a ~2 s time
@@ -54,15 +54,17 @@ KP = 0.5  # rad/s per unit of (unit-vector) tilt error: crossover ~0.08 Hz, well
 KI = 0.01  # integral gain of the bias estimate (tilt axes)
 KP_WARMUP = 5.0  # gain while the filter settles after the start or a gap
 WARMUP_SECONDS = 2.0
-INIT_SECONDS = 0.5  # accelerometer samples averaged for the initial tilt
+INIT_SECONDS = 1.0  # accelerometer samples averaged (in one frame, by the gyro) for the initial tilt
 GATE_FULL = 0.1 * GRAVITY  # | |a| - g | below this: full accelerometer weight
 GATE_ZERO = 0.4 * GRAVITY  # ... above this: no correction at all (a jolt, not gravity)
+BIAS_GATE_FULL = 0.1 * GRAVITY  # the integral term's own, stricter gate
+BIAS_GATE_ZERO = 0.3 * GRAVITY
 STILL_SECONDS = 0.5  # a phone this long without motion: the gyro reads its bias
 STILL_GYRO_STD = 0.01  # rad/s, per axis, over that window
 STILL_ACCEL_STD = 0.1  # m/s^2, of |a|, over that window
 STILL_MAX_RATE = 0.1  # rad/s: a faster steady turn is motion, never bias
 BIAS_TIME_CONSTANT = 5.0  # s, of the still-phone bias estimate (the mean of all still samples until then)
-MAX_BIAS = 0.1  # rad/s: the integral estimate is clamped to what a phone gyro's bias can be
+MAX_BIAS = 0.2  # rad/s: the integral estimate is clamped to what a phone gyro's bias can be (raw iPhone 5: 0.1)
 BLOCK_SECONDS = 0.04  # the correction is applied once a block of samples this long (the gyro every sample)
 MAX_DT = 0.5  # s: a longer step is a gap; the gyro is not integrated across it and the filter re-settles
 
@@ -101,12 +103,14 @@ def still_mask(t, gyro, accel) -> np.ndarray:
         return (g_std < STILL_GYRO_STD) & (a_std < STILL_ACCEL_STD) & (np.linalg.norm(gyro, axis=1) < STILL_MAX_RATE)
 
 
-def accel_weight(accel) -> np.ndarray:
-    """(N,) weight in [0, 1] of each accelerometer sample as a gravity measurement: 1 within
-    :data:`GATE_FULL` of g, falling linearly to 0 at :data:`GATE_ZERO` (non-finite samples: 0)."""
+def accel_weight(accel, full: Optional[float] = None, zero: Optional[float] = None) -> np.ndarray:
+    """(N,) weight in [0, 1] of each accelerometer sample as a gravity measurement: 1 within ``full`` m/s^2
+    of g (default :data:`GATE_FULL`), falling linearly to 0 at ``zero`` (:data:`GATE_ZERO`); non-finite: 0."""
+    full = GATE_FULL if full is None else full
+    zero = GATE_ZERO if zero is None else zero
     norm = np.linalg.norm(np.asarray(accel, np.float64), axis=1)
     dev = np.abs(norm - GRAVITY)
-    w = np.clip((GATE_ZERO - dev) / (GATE_ZERO - GATE_FULL), 0.0, 1.0)
+    w = np.clip((zero - dev) / (zero - full), 0.0, 1.0)
     return np.where(np.isfinite(w), w, 0.0)
 
 
@@ -122,17 +126,26 @@ def tilt_quat(up) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
-def _initial_up(t: np.ndarray, accel: np.ndarray, ok: np.ndarray) -> Optional[np.ndarray]:
-    """Mean direction of the first :data:`INIT_SECONDS` of usable accelerometer samples, or None."""
+def _initial_up(t: np.ndarray, rates: np.ndarray, dts: np.ndarray, accel: np.ndarray,
+                ok: np.ndarray) -> Optional[np.ndarray]:
+    """Gravity's direction in the first sample's frame: the mean of the first :data:`INIT_SECONDS` of usable
+    accelerometer samples, each turned by the integrated gyro into that frame (a world-frame mean: over a
+    walk or a run the body's own acceleration averages out; a device-frame mean would not, as the phone
+    turns). None when no sample is usable."""
     idx = np.flatnonzero(ok)
-    if idx.size == 0:
+    if idx.size == 0 or not np.isfinite(t[idx[0]]):
         return None
-    first = idx[t[idx] <= t[idx[0]] + INIT_SECONDS] if np.isfinite(t[idx[0]]) else idx[:1]
-    mean = accel[first].mean(axis=0)
+    last = int(np.searchsorted(t[idx], t[idx[0]] + INIT_SECONDS, side="right"))
+    end = int(idx[max(last, 1) - 1]) + 1
+    steps = quat_from_rotvec(rates[:end] * dts[:end, None])
+    frames = np.empty_like(steps)
+    frames[0] = (1.0, 0.0, 0.0, 0.0)
+    for i in range(1, end):
+        frames[i] = quat_mul(frames[i - 1], steps[i])
+    use = ok[:end]
+    mean = quat_rotate(frames[use], accel[:end][use]).mean(axis=0)
     norm = float(np.linalg.norm(mean))
-    if not norm > 0:
-        return None
-    return mean / norm
+    return mean / norm if norm > 0 else None
 
 
 def _block_length(t: np.ndarray) -> int:
@@ -169,9 +182,6 @@ def six_axis_orientation(t, gyro, accel, *, kp: float = KP, ki: float = KI,
     ok = np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1) & np.isfinite(t)
     anorm = np.linalg.norm(accel, axis=1)
     ok_acc = ok & (anorm > 0)
-    up = _initial_up(t, accel, ok_acc) if n else None
-    if up is None:
-        return out
     k = int(block) if block else _block_length(t)
     if k < 1:
         raise ValueError(f"block must be >= 1, got {block}")
@@ -188,9 +198,13 @@ def six_axis_orientation(t, gyro, accel, *, kp: float = KP, ki: float = KI,
     dts[~ok] = 0.0
     still = still_mask(t, gyro, accel) & ok
     weight = np.where(ok_acc, accel_weight(accel), 0.0) * dts
+    bias_weight = np.where(ok_acc, accel_weight(accel, BIAS_GATE_FULL, BIAS_GATE_ZERO), 0.0) * dts
     with np.errstate(invalid="ignore", divide="ignore"):
         a_unit = np.where(ok_acc[:, None], accel / np.where(anorm > 0, anorm, 1.0)[:, None], 0.0)
     rates = np.where(ok[:, None], gyro, 0.0)
+    up = _initial_up(t, rates, dts, accel, ok_acc) if n else None
+    if up is None:
+        return out
 
     def blocks(x: np.ndarray, fill: float = 0.0) -> np.ndarray:
         x = np.concatenate([x, np.full((pad,) + x.shape[1:], fill)]) if pad else x
@@ -207,7 +221,10 @@ def six_axis_orientation(t, gyro, accel, *, kp: float = KP, ki: float = KI,
     rel /= np.linalg.norm(rel, axis=-1, keepdims=True)
     # per block, in its start frame: the weighted accelerometer directions (sum w dt a'), the bias's lever
     # (sum dt R(P)), the still samples' gyro sum and count, whether the block starts the walk or follows a gap
-    acc_sum = np.einsum("bj,bjc->bc", blocks(weight), quat_rotate(rel, blocks(a_unit)))
+    a_start = quat_rotate(rel, blocks(a_unit))
+    acc_sum = np.einsum("bj,bjc->bc", blocks(weight), a_start)
+    bias_acc_sum = np.einsum("bj,bjc->bc", blocks(bias_weight), a_start)
+    del a_start
     bias_lever = np.einsum("bj,bjrc->brc", blocks(dts), quat_to_matrix(rel))
     still_b = blocks(still.astype(np.float64))
     still_sum = np.einsum("bj,bjc->bc", still_b, blocks(rates))
@@ -224,9 +241,9 @@ def six_axis_orientation(t, gyro, accel, *, kp: float = KP, ki: float = KI,
     t_settle = float(t[np.flatnonzero(ok)[0]]) + WARMUP_SECONDS
     starts = np.empty((nb, 4))
     # plain Python floats in the loop: numpy scalars are ~20x slower
-    loop = zip(acc_sum.tolist(), bias_lever.tolist(), still_sum.tolist(), still_count.tolist(), first_t.tolist(),
-               restarts.tolist(), rel_end.tolist())
-    for b, (acc, lever, gsum, gcount, tb, restarted, pend) in enumerate(loop):
+    loop = zip(acc_sum.tolist(), bias_acc_sum.tolist(), bias_lever.tolist(), still_sum.tolist(),
+               still_count.tolist(), first_t.tolist(), restarts.tolist(), rel_end.tolist())
+    for b, (acc, bias_acc, lever, gsum, gcount, tb, restarted, pend) in enumerate(loop):
         if restarted and math.isfinite(tb):
             t_settle = tb + WARMUP_SECONDS
         warm = not (tb >= t_settle)  # NaN time (no usable sample): treated as warming up, and weightless
@@ -250,9 +267,10 @@ def six_axis_orientation(t, gyro, accel, *, kp: float = KP, ki: float = KI,
         rz = gain * ez - (l20 * bx + l21 * by + l22 * bz)
         if gcount == 0 and not warm:
             # the integral term: the bias is what keeps the tilt error from closing
-            bx = min(max(bx - ki * ex, -MAX_BIAS), MAX_BIAS)
-            by = min(max(by - ki * ey, -MAX_BIAS), MAX_BIAS)
-            bz = min(max(bz - ki * ez, -MAX_BIAS), MAX_BIAS)
+            ax, ay, az = bias_acc  # from the samples closest to g only: a bias is slow, a shake is not
+            bx = min(max(bx - ki * (ay * vz - az * vy), -MAX_BIAS), MAX_BIAS)
+            by = min(max(by - ki * (az * vx - ax * vz), -MAX_BIAS), MAX_BIAS)
+            bz = min(max(bz - ki * (ax * vy - ay * vx), -MAX_BIAS), MAX_BIAS)
         half = 0.5 * math.sqrt(rx * rx + ry * ry + rz * rz)
         s = math.sin(half) / (2.0 * half) if half > 1e-12 else 0.5
         cw, cx, cy, cz = math.cos(half), s * rx, s * ry, s * rz
