@@ -17,6 +17,13 @@ estimate's east-north-up frame): :func:`waypoint_metrics` -- the error at the wa
 2-D rotation + translation (:func:`align_2d`), the path-length ratio, and the zero-velocity baseline
 aligned the same way.
 
+Dense ground truth in a frame that is not the estimate's (motion capture, a CSV's ``gt_x, gt_y`` beside a
+phone's arbitrary yaw) is sampled every second and scored the same way (:func:`aligned_error`); and in
+30 s pieces, each aligned on its own (:func:`windowed_error`), so a short loop is judged by its own shape
+and length. :func:`compare_trajectories` puts the model, the step counter (:mod:`tinyio_runtime.pdr`)
+and standing still side by side on the same ground-truth points. RoNIN's unaligned ATE / RTE / PDE stay
+for RoNIN sequences, whose init rotor puts the estimate in the ground truth's frame.
+
 Two ways to turn per-window velocities into positions:
 
 * :func:`ronin_trajectory` -- RoNIN's ``recon_traj_with_preds`` (positions
@@ -26,6 +33,8 @@ Two ways to turn per-window velocities into positions:
 """
 
 from __future__ import annotations
+
+from typing import Optional
 
 import numpy as np
 
@@ -41,6 +50,12 @@ __all__ = [
     "apply_align",
     "path_length",
     "waypoint_metrics",
+    "sample_truth",
+    "truth_points",
+    "aligned_error",
+    "window_pieces",
+    "windowed_error",
+    "compare_trajectories",
 ]
 
 
@@ -274,3 +289,136 @@ def waypoint_metrics(t_est, pos_est, wp_t, wp_xy) -> dict:
         "rotation_deg": float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0]))),
         "translation": [float(shift[0]), float(shift[1])],
     }
+
+
+# --- aligned metrics for any ground truth, and the comparison with the baselines -------------------------------
+
+TRUTH_SPACING_S = 1.0  # dense ground truth is sampled this often for the aligned metrics (a waypoint a second)
+TRUTH_MAX_GAP_S = 0.5  # ... where it has samples this close on both sides (motion capture loses the body)
+WINDOW_S = 30.0  # the sliding-window metrics' piece length
+MIN_PIECE_POINTS = 3  # truth points a piece needs to be aligned on its own
+ALIGNMENT = "best 2-D rotation + translation of each trajectory onto the ground truth (align_2d)"
+
+
+def sample_truth(gt_t, gt_xy, t_from: float, t_to: float, spacing_s: float = TRUTH_SPACING_S,
+                 max_gap_s: float = TRUTH_MAX_GAP_S):
+    """Dense ground truth ``gt_t`` (G,) increasing, ``gt_xy`` (G, 2) as waypoints: ``(t (W,), xy (W, 2))``
+    every ``spacing_s`` from ``t_from`` to ``t_to`` (clipped to the truth's span), linearly interpolated,
+    leaving out the times inside a gap of the truth longer than ``max_gap_s``."""
+    gt_t = np.asarray(gt_t, dtype=np.float64).reshape(-1)
+    gt_xy = np.asarray(gt_xy, dtype=np.float64)
+    if gt_t.shape[0] < 2:
+        return np.zeros(0), np.zeros((0, 2))
+    lo, hi = max(float(t_from), float(gt_t[0])), min(float(t_to), float(gt_t[-1]))
+    if not hi >= lo:
+        return np.zeros(0), np.zeros((0, 2))
+    t = lo + np.arange(int(np.floor((hi - lo) / spacing_s + 1e-9)) + 1) * spacing_s
+    right = np.clip(np.searchsorted(gt_t, t, side="left"), 0, gt_t.shape[0] - 1)
+    left = np.clip(right - 1, 0, gt_t.shape[0] - 1)
+    exact = gt_t[right] == t
+    covered = exact | ((gt_t[right] - gt_t[left]) <= max_gap_s)
+    t = t[covered]
+    return t, interpolate_positions(gt_t, gt_xy, t)
+
+
+def truth_points(gt_t, gt_xy, gt_kind: str, t_from: float, t_to: float):
+    """The ground-truth points the aligned metrics use inside ``[t_from, t_to]``: waypoints as they are,
+    dense truth sampled with :func:`sample_truth`. Returns ``(t (W,), xy (W, 2))``."""
+    gt_t = np.asarray(gt_t, dtype=np.float64).reshape(-1)
+    gt_xy = np.asarray(gt_xy, dtype=np.float64)
+    if gt_kind == "waypoints":
+        inside = (gt_t >= t_from) & (gt_t <= t_to)
+        return gt_t[inside], gt_xy[inside]
+    return sample_truth(gt_t, gt_xy, t_from, t_to)
+
+
+def aligned_error(t_est, pos_est, truth_t, truth_xy) -> dict:
+    """Error of a trajectory at ground-truth points after the best 2-D rotation + translation
+    (:func:`waypoint_metrics`, its keys named for any truth): ``error`` (mean distance, m), ``error_median``,
+    ``error_rms``, ``zero_velocity_error`` (standing at the first point, aligned the same way),
+    ``error_ratio`` (error / zero_velocity_error), ``path_length_ratio`` (the estimate's chords between the
+    points' times over the truth's), ``path_length_m``, ``points``, ``rotation_deg``, ``translation``.
+    Raises ``ValueError`` when fewer than two points fall inside the estimate's span."""
+    m = waypoint_metrics(t_est, pos_est, truth_t, truth_xy)
+    return {"error": m["waypoint_error"], "error_median": m["waypoint_error_median"],
+            "error_rms": m["waypoint_error_rms"], "zero_velocity_error": m["zero_velocity_error"],
+            "error_ratio": m["error_ratio"], "path_length_ratio": m["path_length_ratio"],
+            "path_length_m": m["path_length_m"], "points": m["waypoints"], "rotation_deg": m["rotation_deg"],
+            "translation": m["translation"]}
+
+
+def window_pieces(truth_t, window_s: float = WINDOW_S, min_points: int = MIN_PIECE_POINTS) -> list:
+    """Index arrays of the consecutive, non-overlapping ``window_s`` pieces of the truth's time span (from
+    its first point; whole pieces only) that hold at least ``min_points`` points."""
+    truth_t = np.asarray(truth_t, dtype=np.float64).reshape(-1)
+    if truth_t.shape[0] == 0 or not window_s > 0:
+        return []
+    t0 = truth_t[0]
+    count = int(np.floor((truth_t[-1] - t0) / window_s + 1e-9))
+    pieces = []
+    for j in range(count):
+        a, b = t0 + j * window_s, t0 + (j + 1) * window_s
+        idx = np.flatnonzero((truth_t >= a) & ((truth_t < b) if j < count - 1 else (truth_t <= b)))
+        if idx.shape[0] >= min_points:
+            pieces.append(idx)
+    return pieces
+
+
+def windowed_error(t_est, pos_est, truth_t, truth_xy, window_s: float = WINDOW_S,
+                   min_points: int = MIN_PIECE_POINTS) -> Optional[dict]:
+    """The aligned error in ``window_s`` pieces (:func:`window_pieces`), each aligned on its own, so a short
+    loop is judged by how its shape and length come out, not by the drift before it: ``error`` (the mean
+    over pieces of each piece's mean aligned error, m), ``zero_velocity_error`` (the same for standing at each
+    piece's first point), ``error_ratio`` (their ratio), ``error_ratio_median`` (the median of the pieces'
+    own ratios), ``path_length_ratio`` (the estimate's chords over the truth's, summed over the pieces),
+    ``pieces``, ``window_s``. None when no piece has ``min_points`` inside the estimate's span."""
+    truth_t = np.asarray(truth_t, dtype=np.float64).reshape(-1)
+    truth_xy = np.asarray(truth_xy, dtype=np.float64)
+    t_est = np.asarray(t_est, dtype=np.float64).reshape(-1)
+    inside = (truth_t >= t_est[0]) & (truth_t <= t_est[-1])
+    truth_t, truth_xy = truth_t[inside], truth_xy[inside]
+    rows = []
+    for idx in window_pieces(truth_t, window_s, min_points):
+        m = waypoint_metrics(t_est, pos_est, truth_t[idx], truth_xy[idx])
+        rows.append((m["waypoint_error"], m["zero_velocity_error"], m["path_length_ratio"] * m["path_length_m"],
+                     m["path_length_m"]))
+    if not rows:
+        return None
+    err, zero, est_len, gt_len = (np.array(c, dtype=np.float64) for c in zip(*rows))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        own = np.where(zero > 0, err / zero, np.nan)
+    return {"error": float(err.mean()), "zero_velocity_error": float(zero.mean()),
+            "error_ratio": float(err.mean() / zero.mean()) if zero.mean() > 0 else float("nan"),
+            "error_ratio_median": float(np.nanmedian(own)) if np.isfinite(own).any() else float("nan"),
+            "path_length_ratio": float(est_len.sum() / gt_len.sum()) if gt_len.sum() > 0 else float("nan"),
+            "pieces": int(err.shape[0]), "window_s": float(window_s)}
+
+
+def compare_trajectories(trajectories: dict, gt_t, gt_xy, gt_kind: str = "dense",
+                         window_s: float = WINDOW_S) -> Optional[dict]:
+    """Trajectories (``{name: (t (M,), xy (M, 2))}``, e.g. the model and the step counter) side by side with
+    standing still, against the same ground-truth points (:func:`truth_points` over the span every
+    trajectory covers), each aligned onto them (:data:`ALIGNMENT`): ``whole`` (:func:`aligned_error` per
+    name, and ``standing_still``) and ``window`` (:func:`windowed_error` per name, and ``standing_still``;
+    None when no piece is long enough). None when fewer than two truth points are covered by all."""
+    if not trajectories:
+        return None
+    t_from = max(float(np.asarray(t)[0]) for t, _ in trajectories.values())
+    t_to = min(float(np.asarray(t)[-1]) for t, _ in trajectories.values())
+    pts_t, pts_xy = truth_points(gt_t, gt_xy, gt_kind, t_from, t_to)
+    if pts_t.shape[0] < 2:
+        return None
+    whole = {name: aligned_error(t, xy, pts_t, pts_xy) for name, (t, xy) in trajectories.items()}
+    first = next(iter(whole.values()))
+    whole["standing_still"] = {"error": first["zero_velocity_error"]}
+    window = {name: windowed_error(t, xy, pts_t, pts_xy, window_s) for name, (t, xy) in trajectories.items()}
+    if any(w is None for w in window.values()):
+        window_out = None
+    else:
+        w0 = next(iter(window.values()))
+        window_out = {**window, "standing_still": {"error": w0["zero_velocity_error"]}, "pieces": w0["pieces"],
+                      "window_s": w0["window_s"]}
+    return {"aligned": True, "alignment": ALIGNMENT,
+            "truth": "waypoints" if gt_kind == "waypoints" else f"dense, sampled every {TRUTH_SPACING_S:g} s",
+            "points": int(pts_t.shape[0]), "span_s": float(pts_t[-1] - pts_t[0]), "whole": whole,
+            "window": window_out}
