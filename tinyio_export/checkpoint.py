@@ -55,7 +55,12 @@ class Checkpoint:
         """The deploy form (RepBlocks fused, BatchNorm folded), made once and shared by everything that needs it
         (export, verify's budget, the deploy report): one loaded checkpoint flows down a job."""
         if self._deploy is None:
-            self._deploy = self.model if self.form == "deploy" else reparameterize(self.model.eval())
+            deploy = self.model if self.form == "deploy" else reparameterize(self.model.eval())
+            problems = tensor_problems(deploy.state_dict())
+            if problems:  # e.g. a BatchNorm whose fold overflows float32: refused as the loader refuses such weights
+                raise CheckpointError(f"{self.path}: its deploy form (fused, BatchNorm folded) has "
+                                      f"{'; '.join(problems)}")
+            self._deploy = deploy
         return self._deploy
 
 
@@ -139,17 +144,55 @@ def _unwrap(obj: Any, path: Path) -> tuple[dict[str, torch.Tensor], dict[str, An
 
 
 def strip_prefixes(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Remove DataParallel's `module.` and torch.compile's `_orig_mod.` prefixes."""
-    out = {}
-    for key, value in state_dict.items():
-        changed = True
+    """Remove DataParallel's `module.` and torch.compile's `_orig_mod.` prefixes.
+
+    Two keys that name the same tensor once stripped (`module.stem.w` and `stem.w`) are refused (CheckpointError):
+    which copy is the model's cannot be told, and keeping the last would pick one silently."""
+    out: dict[str, torch.Tensor] = {}
+    original: dict[str, str] = {}
+    for raw, value in state_dict.items():
+        key, changed = raw, True
         while changed:
             changed = False
             for prefix in _PREFIXES:
                 if key.startswith(prefix):
                     key, changed = key[len(prefix):], True
-        out[key] = value
+        if key in out:
+            raise CheckpointError(f"the keys {original[key]!r} and {raw!r} both name the tensor {key!r} (a "
+                                  "DataParallel/torch.compile prefix on one copy): which one is the model's is "
+                                  "ambiguous")
+        out[key], original[key] = value, raw
     return out
+
+
+def tensor_problems(state_dict: Mapping[str, torch.Tensor]) -> list[str]:
+    """What makes a state_dict's tensors unusable as weights, one phrase per kind (empty: none).
+
+    Refused: tensors without data (`meta`) or on another device than the CPU, sparse or quantized tensors,
+    complex values, non-finite floats, and a negative BatchNorm `running_var` (its square root, which fusion and
+    eval-mode BatchNorm take, is NaN). The checks read only dtype/layout/device before touching any values."""
+    kinds: dict[str, list[str]] = {}
+
+    def note(kind: str, key: str) -> None:
+        kinds.setdefault(kind, []).append(key)
+
+    for key, value in state_dict.items():
+        if value.is_meta:
+            note("tensors on the meta device (no data)", key)
+        elif value.device.type != "cpu":
+            note(f"tensors on {value.device.type}", key)
+        elif value.layout != torch.strided:
+            note(f"sparse tensors ({str(value.layout).replace('torch.', '')})", key)
+        elif value.is_quantized:
+            note("quantized tensors", key)
+        elif value.is_complex():
+            note("complex tensors", key)
+        elif value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            note("non-finite weights", key)
+        elif key.endswith("running_var") and value.numel() and bool((value < 0).any()):
+            note("negative BatchNorm running_var (its square root is NaN)", key)
+    return [f"{kind} in {', '.join(keys[:8])}" + (f", … ({len(keys)} in all)" if len(keys) > 8 else "")
+            for kind, keys in kinds.items()]
 
 
 def window_candidates(config_cls: type, in_dim: int, **fields: Any) -> range:
@@ -361,10 +404,13 @@ def load_checkpoint(path: str | os.PathLike | None = None, *, window: int | None
         raise CheckpointError(f"--window must be in [2, {MAX_WINDOW}], got {window}")
     obj = _read(path)
     state_dict, meta = _unwrap(obj, path)
-    state_dict = strip_prefixes(state_dict)
-    bad = [k for k, v in state_dict.items() if v.is_floating_point() and not torch.isfinite(v).all()]
-    if bad:
-        raise CheckpointError(f"{path}: non-finite weights in {', '.join(bad[:8])}")
+    try:
+        state_dict = strip_prefixes(state_dict)
+    except CheckpointError as exc:
+        raise CheckpointError(f"{path}: {exc}") from None
+    problems = tensor_problems(state_dict)
+    if problems:
+        raise CheckpointError(f"{path}: {'; '.join(problems)}")
     config, form = _config_and_form(state_dict, meta, path, window)
     if form not in ("train", "deploy"):
         raise CheckpointError(f"{path}: unknown form {form!r}")
@@ -389,6 +435,9 @@ def save_checkpoint(
     if not isinstance(config, (TinyIOConfig, RResNetConfig)):
         raise TypeError("save_checkpoint needs a tinyio_export network (with a .config)")
     state_dict = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    problems = tensor_problems(state_dict)
+    if problems:  # never write a checkpoint the loader would refuse
+        raise CheckpointError(f"{path}: not written: the model has {'; '.join(problems)}")
     payload = {
         "format": FORMAT_NAME,
         "format_version": FORMAT_VERSION,

@@ -199,9 +199,9 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
     start = time.perf_counter()
     quiet = not progress
     directory = Path(artifact_dir)
-    manifest = read_manifest(directory)
-    if not isinstance(ckpt, Checkpoint):
+    if not isinstance(ckpt, Checkpoint):  # first: an unusable checkpoint is named before the folder is read
         ckpt = load_checkpoint(ckpt)
+    manifest = read_manifest(directory)
     model = ckpt.model.eval()
     config = model.config
     source = source_check(ckpt, manifest)
