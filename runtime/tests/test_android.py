@@ -70,7 +70,6 @@ def test_game_rotation_vector_preferred_and_recorded(tmp_path):
 
 
 @pytest.mark.parametrize("sensors, missing", [(("acc", "rv"), "TYPE_GYROSCOPE"),
-                                              (("acc", "gyro"), "TYPE_ROTATION_VECTOR"),
                                               (("gyro", "rv"), "TYPE_ACCELEROMETER")])
 def test_missing_sensor_is_one_line_naming_what_is_there(tmp_path, sensors, missing):
     path = write_log(tmp_path / "m.txt", seconds=4.0, sensors=sensors, garbage=["1574655839000\tTYPE_GYROSCOPE\tx"])
@@ -82,6 +81,21 @@ def test_missing_sensor_is_one_line_naming_what_is_there(tmp_path, sensors, miss
     for present in sensors:
         name = {"acc": "TYPE_ACCELEROMETER", "gyro": "TYPE_GYROSCOPE", "rv": "TYPE_ROTATION_VECTOR"}[present]
         assert f"{name} x" in msg
+
+
+def test_log_without_rotation_vector_is_read_without_orientation(tmp_path):
+    """No rotation vector: the reader gives accelerometer and gyroscope with game_rv None (the contract with
+    the 6-axis filter), and read_recording fills the orientation and says from what."""
+    path = write_log(tmp_path / "m.txt", seconds=6.0, sensors=("acc", "gyro"))
+    raw = android.read_android_log(path)
+    assert raw.game_rv is None and raw.meta["orientation"] is None
+    t_rel = raw.t - T0_MS / 1000.0
+    accel, gyro, _ = sensor_values(t_rel)
+    np.testing.assert_allclose(raw.accel, accel, atol=1e-5)
+    np.testing.assert_allclose(raw.gyro, gyro, atol=1e-4)
+    rec = read_recording(path)
+    assert rec.game_rv is not None and rec.game_rv.shape == (len(rec), 4)
+    assert rec.meta["orientation"] != raw.meta["orientation"] and rec.meta["orientation"]
 
 
 def test_garbage_lines_are_counted_not_fatal(tmp_path):

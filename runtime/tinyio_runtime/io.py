@@ -1,71 +1,121 @@
 """Reading IMU recordings for the reckoner and writing trajectories.
 
-Inputs:
+Inputs (:func:`read_recording` tells them apart by their content, not only by their names):
 
 * a RoNIN sequence folder, its ``data.hdf5`` or ``info.json`` (read with
   :func:`tinyio_runtime.ronin.load_sequence`; calibrated gyro/accel, game_rv,
   the RoNIN init rotor and the ground-truth positions; needs h5py);
-* a CSV file with header ``t,gx,gy,gz,ax,ay,az,qw,qx,qy,qz`` (seconds, rad/s,
-  m/s^2 in the device frame, game rotation vector w,x,y,z) and optionally
-  ``gt_x,gt_y`` (ground-truth position in the game_rv world frame, metres;
-  empty where unknown).  Column order is free, extra columns are ignored.
-  Non-numeric or empty fields become NaN (the reckoner then drops and counts
-  the sample); rows with a wrong number of fields are skipped and counted in
-  :attr:`Recording.malformed_rows`.  UTF-8 with or without a byte-order mark,
-  LF or CRLF; read in blocks, so memory does not grow with the text.
+* an Android sensor log (:mod:`tinyio_runtime.android`; Indoor Location Competition text, plain or gzip);
+* a Sensor Logger export (:mod:`tinyio_runtime.sensorlogger`; zip or folder, iOS or Android);
+* a phyphox export (:mod:`tinyio_runtime.phyphox`; zip, folder or one CSV);
+* a CSV file with header ``t,gx,gy,gz,ax,ay,az[,qw,qx,qy,qz][,gt_x,gt_y]``, plain or
+  gzip-compressed (``.csv.gz``, told by its magic bytes): seconds, rad/s, m/s^2 in the device frame,
+  the game rotation vector w,x,y,z (device -> world, z up; without those columns the recording has no
+  orientation and the 6-axis filter gives one) and optionally ground truth (metres, empty where
+  unknown).  Column order is free, extra columns are ignored.  Non-numeric or empty fields become NaN
+  (the reckoner then drops and counts the sample); rows with a wrong number of fields are skipped and
+  counted in :attr:`Recording.malformed_rows`.  UTF-8 with or without a byte-order mark, LF or CRLF;
+  read in blocks (:mod:`tinyio_runtime.tables`), so memory does not grow with the text.
+  iOS CoreMotion conventions are recognised from the samples (:mod:`tinyio_runtime.conventions`): an
+  accelerometer of magnitude ~1 is in g, and one whose rotated world z is -g has iOS's sign; both are
+  converted to Android's (``meta["accel_converted"]`` says so).
 
-A non-finite value follows one rule in both formats: the sample is dropped and
-counted (by the RoNIN reader for ``.hdf5``, by the reckoner for CSV), and a
-recording is refused only when too little is left.  Timestamps must be seconds;
-milliseconds, microseconds or nanoseconds are recognised and named.
+A non-finite value follows one rule in every format: the sample is dropped and counted (by the RoNIN
+reader for ``.hdf5``, by the reckoner for CSV), and a recording is refused only when too little is left.
+Timestamps must be seconds; milliseconds, microseconds or nanoseconds are recognised and named, and so are
+time stamps written with too few digits (most samples repeating the time before them).
+
+Every reader's recording goes through :func:`tinyio_runtime.orientation.resolve_orientation` last, so
+``game_rv`` is filled (the phone's own orientation, or the 6-axis filter's when it has none).
 
 Output: CSV ``t,x,y``.
 """
 
 from __future__ import annotations
 
-import csv
-import itertools
 import os
 from pathlib import Path
-from typing import Iterator, List, Tuple
+from typing import List, Optional
 
 import numpy as np
 
-from . import android, ronin, timebase
+from . import android, conventions, phyphox, ronin, sensorlogger, tables, timebase
+from . import orientation as _orientation  # the parameter of read_recording is called orientation
 from .recording import Recording, RecordingError
 
 CSV_COLUMNS = ("t", "gx", "gy", "gz", "ax", "ay", "az", "qw", "qx", "qy", "qz")
+CSV_IMU_COLUMNS = CSV_COLUMNS[:7]
+CSV_QUAT_COLUMNS = CSV_COLUMNS[7:]
 CSV_GT_COLUMNS = ("gt_x", "gt_y")
 CSV_BLOCK_ROWS = 65536  # rows parsed at a time: a few MB of text whatever the file's length
+FORMATS_HELP = ("a RoNIN sequence folder or data.hdf5; an Android sensor log (.txt/.txt.gz); a Sensor Logger "
+                "export (.zip or folder, iOS or Android); a phyphox export (.zip, folder or CSV); or a CSV "
+                "(or .csv.gz) t,gx,gy,gz,ax,ay,az[,qw,qx,qy,qz][,gt_x,gt_y]")
 
 
-def read_recording(path) -> Recording:
-    """Read a RoNIN sequence (folder, ``data.hdf5``, ``info.json``), an Android sensor log
-    (:mod:`tinyio_runtime.android`; recognised by its first lines, or by a ``.txt``/``.log``/``.gz`` name)
-    or a CSV file.
+def read_recording(path, orientation: str = "auto") -> Recording:
+    """Read any recording the runtime knows (module docstring), told apart by its content; then fill its
+    orientation (``orientation``: one of :data:`tinyio_runtime.orientation.ORIENTATION_MODES`; see
+    :func:`tinyio_runtime.orientation.resolve_orientation`).
 
     Raises :class:`RecordingError` with a one-line message if it cannot be used.
     """
+    return _orientation.resolve_orientation(read_raw_recording(path), orientation)
+
+
+def read_raw_recording(path) -> Recording:
+    """The recording as its reader gives it (``game_rv`` None when it has no orientation sensor); see
+    :func:`read_recording`. Raises :class:`RecordingError`."""
     p = Path(path)
     if not p.exists():
         raise RecordingError(f"{p}: no such file or directory")
-    if p.is_dir() or p.suffix.lower() in (".hdf5", ".h5") or p.name == "info.json":
+    if p.is_dir():
+        if (p / ronin.DATA_FILE).exists() or (p / ronin.INFO_FILE).exists():
+            return read_ronin_recording(p)
+        files = tables.FileSet.of(p)
+        return _read_export(p, files) or read_ronin_recording(p)
+    if p.suffix.lower() in (".hdf5", ".h5") or p.name == "info.json":
         return read_ronin_recording(p)
-    if android.sniff_android_log(p) or (p.suffix.lower() in android.LOG_SUFFIXES and not _sniff_csv(p)):
+    if tables.is_zip(p):
+        files = tables.FileSet.of(p)
+        rec = _read_export(p, files)
+        if rec is None:
+            names = ", ".join(list(files.files)[:8]) + (", ..." if len(files.files) > 8 else "")
+            raise RecordingError(f"{p}: a zip archive that is neither a Sensor Logger nor a phyphox export "
+                                 f"(it holds {names or 'no files'})")
+        return rec
+    if android.sniff_android_log(p):
         return android.read_android_log(p)
-    return read_csv_recording(p)
+    first = _first_line(p)
+    if _is_csv_header(first):
+        return read_csv_recording(p)
+    single = tables.FileSet(p.parent, {p.name: tables.Source(p)})
+    rec = _read_export(p, single)
+    if rec is not None:
+        return rec
+    if p.suffix.lower() in android.LOG_SUFFIXES and not p.name.lower().endswith(".csv.gz"):
+        return android.read_android_log(p)  # names why it is not a log
+    return read_csv_recording(p)  # names the columns the header lacks
 
 
-def _sniff_csv(path: Path) -> bool:
-    """Does the first line look like this module's CSV header (so a ``.txt`` CSV stays a CSV)?"""
-    try:
-        with open(path, "rb") as f:
-            first = f.readline(4096).decode("utf-8", "replace")
-    except OSError:
-        return False
-    header = {h.strip().lstrip("#").strip() for h in first.split(",")}
-    return all(c in header for c in CSV_COLUMNS)
+def _read_export(path: Path, files: tables.FileSet) -> Optional[Recording]:
+    """A Sensor Logger or phyphox export's recording, or None when ``files`` are neither."""
+    if sensorlogger.is_sensor_logger(files):
+        return sensorlogger.read_sensor_logger(path, files)
+    if phyphox.is_phyphox(files):
+        return phyphox.read_phyphox(path, files)
+    return None
+
+
+def _first_line(path: Path) -> str:
+    head = tables.Source(path).head(4096)
+    return head.split(b"\n", 1)[0].decode("utf-8", "replace").lstrip("\ufeff")
+
+
+def _is_csv_header(line: str) -> bool:
+    """Does ``line`` look like this module's CSV header (so a ``.txt`` or ``.gz`` CSV stays a CSV)?"""
+    names, _ = tables.split_header(line, ",")
+    return all(c in names for c in CSV_IMU_COLUMNS)
 
 
 def read_ronin_recording(path) -> Recording:
@@ -88,7 +138,7 @@ def read_ronin_recording(path) -> Recording:
         t=np.asarray(seq.ts, np.float64), gyro=np.asarray(seq.gyro, np.float64),
         accel=np.asarray(seq.accel, np.float64), game_rv=np.asarray(seq.game_rv, np.float64),
         rotor=np.asarray(seq.init_rotor, np.float64) if seq.has_gt else None,
-        dropped_nonfinite=seq.dropped_nonfinite,
+        dropped_nonfinite=seq.dropped_nonfinite, meta={"orientation": "RoNIN game_rv"},
     )
     if seq.has_gt:
         rec.gt_t = np.asarray(seq.ts, np.float64)
@@ -96,131 +146,69 @@ def read_ronin_recording(path) -> Recording:
     return rec
 
 
-def _parse_float(s: str) -> float:
-    try:
-        return float(s)
-    except ValueError:
-        return float("nan")
-
-
-def _parse_block(lines: List[str], ncol: int, cols: List[int]) -> Tuple[np.ndarray, int]:
-    """The selected columns of a block of CSV body lines ``(rows, len(cols))`` and the malformed-row count.
-
-    A clean numeric block goes through numpy's parser; a block with a bad field or row goes field by
-    field (non-numeric or empty fields become NaN, rows with a wrong field count are skipped).
-    """
-    try:
-        data = np.loadtxt(lines, delimiter=",", ndmin=2, dtype=np.float64)
-        if data.shape[1] == ncol:
-            return data[:, cols], 0
-    except ValueError:
-        pass
-    rows, malformed = [], 0
-    for rec in csv.reader(lines):
-        if not rec or (len(rec) == 1 and not rec[0].strip()):
-            continue
-        if len(rec) != ncol:
-            malformed += 1
-            continue
-        rows.append([_parse_float(rec[i]) for i in cols])
-    return np.array(rows, np.float64).reshape(-1, len(cols)), malformed
-
-
-def iter_csv_blocks(path, block_rows: int = CSV_BLOCK_ROWS) -> Iterator[Tuple[Tuple[str, ...], np.ndarray, int]]:
-    """Stream a recording CSV: yields ``(columns, block, malformed)`` per ``block_rows`` body lines.
-
-    ``columns`` are the names of ``block``'s columns (:data:`CSV_COLUMNS`, then :data:`CSV_GT_COLUMNS` when
-    the header has both); memory stays at one block whatever the file's length. The file is read as UTF-8
-    with or without a byte-order mark; CRLF and LF line ends alike. Raises :class:`RecordingError`.
-    """
-    p = Path(path)
-    try:
-        f = open(p, newline="", encoding="utf-8-sig")
-    except OSError as exc:
-        raise RecordingError(f"{p}: cannot open ({exc.strerror or exc})") from None
-    with f:
-        try:
-            header_line = f.readline()
-            header = [h.strip().lstrip("#").strip() for h in next(csv.reader([header_line]), [])]
-            missing = [c for c in CSV_COLUMNS if c not in header]
-            if missing:
-                raise RecordingError(
-                    f"{p}: CSV header must contain {','.join(CSV_COLUMNS)} (missing {','.join(missing)})")
-            names = CSV_COLUMNS + (CSV_GT_COLUMNS if all(c in header for c in CSV_GT_COLUMNS) else ())
-            cols = [header.index(c) for c in names]
-            while True:
-                lines = list(itertools.islice(f, block_rows))
-                if not lines:
-                    return
-                lines = [ln for ln in lines if ln.strip()]
-                if lines:
-                    block, malformed = _parse_block(lines, len(header), cols)
-                    yield names, block, malformed
-        except UnicodeDecodeError:
-            raise RecordingError(f"{p}: not a UTF-8 text CSV file") from None
-        except csv.Error as exc:
-            raise RecordingError(f"{p}: not a readable CSV file ({exc})") from None
-
-
-def _count_newlines(path: Path) -> int:
-    """Newlines in the file, counted in 1 MB reads: an upper bound on its rows (for preallocating)."""
-    count = 0
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            count += chunk.count(b"\n")
-    return count
-
-
-class _Fields:
-    """The recording's fields (column ranges of the parsed blocks), each an array allocated once and filled
-    block by block (grown only if the newline count underestimated the rows, e.g. CR-only line ends), so the
-    peak is the fields themselves plus one block."""
-
-    def __init__(self, capacity: int, spans: Tuple[Tuple[int, int], ...]):
-        self.spans = spans
-        self.arrays = [np.empty((max(capacity, 1), hi - lo)) for lo, hi in spans]
-        self.rows = 0
-
-    def append(self, block: np.ndarray) -> None:
-        n = block.shape[0]
-        if self.rows + n > self.arrays[0].shape[0]:
-            size = max(2 * self.arrays[0].shape[0], self.rows + n)
-            self.arrays = [np.concatenate([a[:self.rows], np.empty((size - self.rows, a.shape[1]))])
-                           for a in self.arrays]
-        for a, (lo, hi) in zip(self.arrays, self.spans):
-            a[self.rows:self.rows + n] = block[:, lo:hi]
-        self.rows += n
-
-    def result(self) -> list:
-        """The fields trimmed to the rows read (views: over-allocation is at most the skipped lines)."""
-        return [a[:self.rows] for a in self.arrays]
+def _csv_columns(path: Path, header: List[str]) -> List[int]:
+    """The indices of the CSV's columns: t, gyro, accel, then the quaternion and the ground truth when the
+    header has all of their columns. Raises RecordingError naming what is missing."""
+    missing = [c for c in CSV_IMU_COLUMNS if c not in header]
+    if missing:
+        raise RecordingError(f"{path}: CSV header must contain {','.join(CSV_IMU_COLUMNS)} "
+                             f"[,{','.join(CSV_QUAT_COLUMNS)}] (missing {','.join(missing)})")
+    quat = [c for c in CSV_QUAT_COLUMNS if c in header]
+    if quat and len(quat) < len(CSV_QUAT_COLUMNS):
+        lacking = [c for c in CSV_QUAT_COLUMNS if c not in header]
+        raise RecordingError(f"{path}: CSV header has {','.join(quat)} but not {','.join(lacking)}: give all of "
+                             f"{','.join(CSV_QUAT_COLUMNS)} or none (no orientation)")
+    names = list(CSV_IMU_COLUMNS) + quat + (list(CSV_GT_COLUMNS) if all(c in header for c in CSV_GT_COLUMNS)
+                                            else [])
+    return [header.index(c) for c in names]
 
 
 def read_csv_recording(path) -> Recording:
-    """Read the CSV format described in the module docstring, block by block (:func:`iter_csv_blocks`).
+    """Read the CSV format described in the module docstring (plain or gzip), block by block.
 
     Peak memory is the recording's own arrays plus one block, not a copy of the text. Timestamps that are
-    not seconds (milliseconds, microseconds, nanoseconds) are refused naming the unit they look like.
+    not seconds (milliseconds, microseconds, nanoseconds) or that look quantised are refused naming why.
+    An accelerometer in g or with iOS's sign is converted to Android's convention, named in ``meta``.
     """
     p = Path(path)
-    fields, malformed, names = None, 0, CSV_COLUMNS
-    for names, block, bad in iter_csv_blocks(p):
-        if fields is None:
-            spans = ((0, 1), (1, 4), (4, 7), (7, 11)) + (((11, 13),) if len(names) > len(CSV_COLUMNS) else ())
-            fields = _Fields(_count_newlines(p), spans)
-        fields.append(block)
-        malformed += bad
-    if fields is None or fields.rows == 0:
+    source = tables.Source(p)
+    layout = {}
+
+    def select(header: List[str]) -> List[int]:
+        cols = _csv_columns(p, header)
+        layout["quat"] = len(cols) >= 11
+        layout["gt"] = len(cols) in (9, 13)
+        return cols
+
+    def spans(n_cols: int):
+        out = [(0, 1), (1, 4), (4, 7)]
+        if layout["quat"]:
+            out.append((7, 11))
+        if layout["gt"]:
+            out.append((n_cols - 2, n_cols))
+        return out
+
+    header, delimiter = tables.read_header(source, ",")
+    n_cols = len(select(header))
+    table = tables.read_table(source, select, spans(n_cols), delimiter=delimiter, block_rows=CSV_BLOCK_ROWS)
+    if table.rows == 0:
         raise RecordingError(f"{p}: no data rows")
-    t, gyro, accel, game_rv, *gt = fields.result()
-    t = t[:, 0]
-    gt = gt[0] if gt else None
-    del fields
-    problem = timebase.time_unit_problem(t)
-    if problem:
-        raise RecordingError(f"{p}: column t: {problem}")
-    rec = Recording(name=p.stem, path=p, kind="csv", t=t, gyro=gyro, accel=accel, game_rv=game_rv,
-                    malformed_rows=malformed)
+    fields = table.fields
+    t, gyro, accel = fields[0][:, 0], fields[1], fields[2]
+    game_rv = fields[3] if layout["quat"] else None
+    gt = fields[-1] if layout["gt"] else None
+    for problem in (timebase.quantisation_problem(t), timebase.time_unit_problem(t)):
+        if problem:
+            raise RecordingError(f"{p}: column t: {problem}")
+    convention = conventions.accel_convention(accel, game_rv)
+    if convention.factor != 1.0:
+        accel *= convention.factor
+    meta = {"orientation": "CSV qw,qx,qy,qz" if game_rv is not None else None,
+            "accel_convention": convention.as_meta()}
+    if convention.note:
+        meta["accel_converted"] = convention.note
+    rec = Recording(name=_csv_name(p), path=p, kind="csv", t=t, gyro=gyro, accel=accel, game_rv=game_rv,
+                    malformed_rows=table.malformed, meta=meta)
     if gt is not None:
         ok = np.isfinite(gt).all(axis=1) & np.isfinite(t)
         if np.count_nonzero(ok) >= 2:
@@ -233,15 +221,27 @@ def read_csv_recording(path) -> Recording:
     return rec
 
 
-def write_recording_csv(path, t, gyro, accel, game_rv, gt_xy=None) -> Path:
-    """Write arrays in the reckoner's CSV input format (for tests and conversions)."""
+def _csv_name(path: Path) -> str:
+    name = path.name
+    for suffix in (".gz", ".csv", ".txt"):
+        if name.lower().endswith(suffix) and len(name) > len(suffix):
+            name = name[: -len(suffix)]
+    return name
+
+
+def write_recording_csv(path, t, gyro, accel, game_rv=None, gt_xy=None) -> Path:
+    """Write arrays in the reckoner's CSV input format (for tests and conversions); ``game_rv=None`` writes
+    no orientation columns."""
     t = np.asarray(t, np.float64).reshape(-1, 1)
-    parts = [t, np.asarray(gyro, np.float64), np.asarray(accel, np.float64), np.asarray(game_rv, np.float64)]
-    header = ",".join(CSV_COLUMNS)
+    parts = [t, np.asarray(gyro, np.float64), np.asarray(accel, np.float64)]
+    names = list(CSV_IMU_COLUMNS)
+    if game_rv is not None:
+        parts.append(np.asarray(game_rv, np.float64))
+        names += CSV_QUAT_COLUMNS
     if gt_xy is not None:
         parts.append(np.asarray(gt_xy, np.float64))
-        header += "," + ",".join(CSV_GT_COLUMNS)
-    np.savetxt(os.fspath(path), np.hstack(parts), delimiter=",", header=header, comments="", fmt="%.17g")
+        names += CSV_GT_COLUMNS
+    np.savetxt(os.fspath(path), np.hstack(parts), delimiter=",", header=",".join(names), comments="", fmt="%.17g")
     return Path(path)
 
 

@@ -1,4 +1,5 @@
-"""The recording type every reader returns (RoNIN folders, CSV, Android sensor logs) and their one error."""
+"""The recording type every reader returns (RoNIN folders, CSV, Android sensor logs, Sensor Logger and phyphox
+exports) and their one error."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -16,9 +17,11 @@ class RecordingError(ValueError):
 class Recording:
     """An IMU recording ready for :class:`~tinyio_runtime.reckoner.DeadReckoner`.
 
-    ``t`` (N,) s; ``gyro``, ``accel`` (N,3) device frame; ``game_rv`` (N,4)
-    (w,x,y,z); ``rotor`` (4,) or None (identity); ``gt_t`` (G,), ``gt_xy``
-    (G,2) ground truth or None; ``gt_kind`` says what the ground truth is:
+    ``t`` (N,) s; ``gyro``, ``accel`` (N,3) device frame (Android's conventions: rad/s, m/s^2 with
+    gravity, +g up at rest); ``game_rv`` (N,4) (w,x,y,z) device -> world, or None when the recording has no
+    orientation sensor (``meta["orientation"]`` names the source used, None when there is none;
+    :func:`tinyio_runtime.orientation.resolve_orientation` fills it); ``rotor`` (4,) or None (identity);
+    ``gt_t`` (G,), ``gt_xy`` (G,2) ground truth or None; ``gt_kind`` says what the ground truth is:
     ``"dense"`` (a position at every frame: ATE/RTE/PDE) or ``"waypoints"``
     (sparse marked positions in a map frame: :func:`metrics.waypoint_metrics`).
     ``meta``: reader-specific facts worth reporting (Android logs: the
@@ -27,11 +30,11 @@ class Recording:
 
     name: str
     path: Path
-    kind: str  # "ronin", "csv" or "android"
+    kind: str  # "ronin", "csv", "android", "sensorlogger" or "phyphox"
     t: np.ndarray
     gyro: np.ndarray
     accel: np.ndarray
-    game_rv: np.ndarray
+    game_rv: Optional[np.ndarray]
     rotor: Optional[np.ndarray] = None
     gt_t: Optional[np.ndarray] = None
     gt_xy: Optional[np.ndarray] = None

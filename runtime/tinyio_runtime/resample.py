@@ -279,3 +279,53 @@ def resample(t, gyro, accel, game_rv, rate_hz: float = 200.0):
     """Resample whole arrays (one segment, validated input) onto the grid;
     same result as streaming them through :class:`StreamResampler`."""
     return StreamResampler(rate_hz).push_many(t, gyro, accel, game_rv)
+
+
+# ---------------------------------------------------------------- one timeline from several sensor streams
+def bracket(t_src: np.ndarray, t_query: np.ndarray) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices ``lo``, ``hi`` of the (sorted, distinct) source times around each query time and the weight
+    ``u`` in [0, 1]: ``hi`` is the first source time >= the query (clipped to ``[1, n - 1]``), ``lo = hi - 1``."""
+    hi = np.clip(np.searchsorted(t_src, t_query, side="left"), 1, t_src.shape[0] - 1)
+    lo = hi - 1
+    span = t_src[hi] - t_src[lo]
+    u = np.clip((t_query - t_src[lo]) / span, 0.0, 1.0)
+    return lo, hi, u
+
+
+def within_spans(t: np.ndarray, *sources: np.ndarray) -> np.ndarray:
+    """True where ``t`` lies inside the span (first to last time) of every source time array."""
+    inside = np.ones(t.shape[0], bool)
+    for t_src in sources:
+        inside &= (t >= t_src[0]) & (t <= t_src[-1])
+    return inside
+
+
+def onto_timeline(t: np.ndarray, sources, max_gap_s: float) -> Tuple[list, np.ndarray]:
+    """Each source ``(t_src, values, is_quaternion)`` at the times ``t`` (all inside every source's span:
+    :func:`within_spans`): values linearly interpolated, quaternions slerped (:func:`slerp_arrays`).
+
+    Returns ``([values at t, ...], ok)``: ``ok`` is False where a bracketing interval of any source is longer
+    than ``max_gap_s`` (there is nothing to interpolate from; the caller drops those samples).
+    """
+    out, ok = [], np.ones(t.shape[0], bool)
+    for t_src, values, is_quaternion in sources:
+        lo, hi, u = bracket(t_src, t)
+        if is_quaternion:
+            out.append(slerp_arrays(values[lo], values[hi], u))
+        else:
+            out.append(values[lo] + u[:, None] * (values[hi] - values[lo]))
+        ok &= (t_src[hi] - t_src[lo]) <= max_gap_s
+    return out, ok
+
+
+def sorted_unique(t: np.ndarray, values: np.ndarray) -> Tuple[np.ndarray, np.ndarray, int]:
+    """One stream sorted by time (stable), the first sample of each repeated time stamp kept, non-finite times
+    dropped; and the number of repeats dropped."""
+    finite = np.isfinite(t)
+    if not finite.all():
+        t, values = t[finite], values[finite]
+    order = np.argsort(t, kind="stable")
+    t, values = t[order], values[order]
+    keep = np.ones(t.shape[0], bool)
+    keep[1:] = t[1:] != t[:-1]
+    return t[keep], values[keep], int(t.shape[0] - np.count_nonzero(keep))

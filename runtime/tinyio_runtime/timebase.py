@@ -3,7 +3,9 @@
 Every reader and every command takes the rate from the timestamps rather than assuming the model's
 200 Hz: a 100 Hz recording read as 200 Hz feeds 2-second windows to a 1-second model. Timestamps in
 milliseconds (Android's ``SensorEvent`` log, most phone apps), microseconds or nanoseconds give an
-implausible rate in seconds; they are named, not silently misread.
+implausible rate in seconds; they are named, not silently misread. Time stamps written with too few digits
+(epoch seconds rounded to 1 s: most consecutive samples share one value) are named too
+(:func:`quantisation_problem`), instead of every repeat being dropped in silence.
 
 Only numpy.
 """
@@ -20,6 +22,9 @@ RATE_TOLERANCE = 0.02  # a recording within 2 % of the model's rate is taken fra
 MIN_PLAUSIBLE_RATE_HZ = 1.0
 MAX_PLAUSIBLE_RATE_HZ = 20000.0
 _SMALLER_UNITS = (("milliseconds", 1e-3), ("microseconds", 1e-6), ("nanoseconds", 1e-9))
+TIME_UNITS = (("seconds", 1.0),) + _SMALLER_UNITS
+# more repeated time stamps than this fraction of the samples: the times were written with too few digits
+QUANTISED_REPEAT_FRACTION = 0.2
 
 
 def median_step(t) -> float:
@@ -91,3 +96,37 @@ def frames_per_minute(t, default: int = 12000) -> int:
     if not np.isfinite(rate):
         return int(default)
     return max(int(round(60.0 * rate)), 1)
+
+
+def plausible_units(step) -> list:
+    """The names of the :data:`TIME_UNITS` in which a median time step of ``step`` gives an IMU rate
+    (:data:`MIN_PLAUSIBLE_RATE_HZ` to :data:`MAX_PLAUSIBLE_RATE_HZ`), smallest unit last."""
+    if not step > 0:
+        return []
+    return [name for name, scale in TIME_UNITS
+            if MIN_PLAUSIBLE_RATE_HZ <= 1.0 / (step * scale) <= MAX_PLAUSIBLE_RATE_HZ]
+
+
+def quantised_message(samples: int, repeats: int, quantum: float, unit: str = "s") -> Optional[str]:
+    """The one-line reason to refuse time stamps of which ``repeats`` of ``samples`` repeat the time before
+    them (more than :data:`QUANTISED_REPEAT_FRACTION`), ``quantum`` the smallest step between distinct
+    times (in ``unit``); None when there are not that many repeats."""
+    if samples < 3 or repeats <= QUANTISED_REPEAT_FRACTION * samples:
+        return None
+    step = f"{quantum:.6g} {unit}" if quantum > 0 else "one value"
+    return (f"time stamps look quantised to {step}: {repeats} of {samples} samples repeat the time stamp "
+            f"before them ({samples - repeats} distinct times); write the times with more digits")
+
+
+def quantisation_problem(t) -> Optional[str]:
+    """None unless the finite time stamps ``t`` (seconds, in recording order) look quantised: more than
+    :data:`QUANTISED_REPEAT_FRACTION` of them equal the one before. Then why, naming the quantum (the
+    smallest step between distinct times) and the counts (:func:`quantised_message`)."""
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    t = t[np.isfinite(t)]
+    if t.shape[0] < 3:
+        return None
+    steps = np.diff(t)
+    repeats = int(np.count_nonzero(steps == 0))
+    positive = steps[steps > 0]
+    return quantised_message(int(t.shape[0]), repeats, float(positive.min()) if positive.size else 0.0)
