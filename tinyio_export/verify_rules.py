@@ -20,13 +20,13 @@ from __future__ import annotations
 import math
 from typing import Any, Mapping
 
-PRECISIONS = ("fp32", "fp16", "int8")
+from tinyio_runtime import rules
+from tinyio_runtime.rules import INT8_SPEED_FRACTIONS, MIN_TYPICAL_SPEED, PRECISIONS  # noqa: F401 (re-exported)
+
+# the numbers live in tinyio_runtime.rules: the torch-free port check caps a conformance kit's tolerances at them
 GATED_KEYS = ("max_abs", "p50_abs", "p90_abs", "ate_change_pct")  # manifest tolerance keys verify reads
-FIXED = {"fp32": {"max_abs": 1e-4, "ate_change_pct": 0.1}, "fp16": {"max_abs": 1e-2, "ate_change_pct": 1.0}}
-INT8_ATE_CHANGE_PCT = 5.0
-# int8 tensor ceilings as fractions of the typical speed s (see the module docstring)
-INT8_SPEED_FRACTIONS = {"p50_abs": 0.05, "p90_abs": 0.10, "max_abs": 1.0}
-MIN_TYPICAL_SPEED = 0.1  # m/s: windows of a phone at rest still get a usable scale
+FIXED = {p: {"max_abs": rules.FIXED_MAX_ABS[p], "ate_change_pct": rules.ATE_CHANGE_PCT[p]} for p in rules.FIXED_MAX_ABS}
+INT8_ATE_CHANGE_PCT = rules.ATE_CHANGE_PCT["int8"]
 
 
 def tolerance_problems(tolerance: Any) -> list[str]:
@@ -49,10 +49,7 @@ def tolerance_problems(tolerance: Any) -> list[str]:
 
 def typical_speed(reference: Any) -> float:
     """The median |v_ref| (m/s) of reference velocities (N, 2), floored at MIN_TYPICAL_SPEED."""
-    import numpy as np
-
-    speeds = np.linalg.norm(np.asarray(reference, np.float64).reshape(len(reference), -1), axis=1)
-    return max(float(np.median(speeds)) if speeds.size else 0.0, MIN_TYPICAL_SPEED)
+    return rules.typical_speed(reference)
 
 
 def project_bounds(precision: str, speed: float | None = None) -> dict[str, float]:

@@ -16,6 +16,14 @@ window's index) or ``t,x,y`` / ``precision,t,x,y`` (a trajectory; ``precision`` 
 
 Exit status of the command line: 0 conforms, 1 differs (the first differing sample named), 2 unusable input.
 
+What a port is held to: the kit's tolerances, each capped at the project's bound for its precision
+(:mod:`tinyio_runtime.rules`: a kit lives in the export folder, so its numbers may tighten a bound, never loosen
+it), with the project's edge-case rule per precision; every value must be finite (NaN, +-Infinity or a number
+beyond float64 such as a 400-digit integer is a difference, exit 1); int8 windows are also judged as verify judges
+int8 files, by the median and 90th percentile of the per-window error; and a trajectory's path length must be within
+the precision's ATE bound of the kit's (a port at half speed differs). JSON files may start with a BOM (as CSV
+files may); a JSON object that repeats a key is refused (exit 2): which value counts would be the parser's choice.
+
     python -m tinyio_runtime.conformance check port.json --kit artifacts/conformance
 """
 
@@ -31,6 +39,8 @@ from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
+
+from . import rules
 
 KIT_DIRNAME = "conformance"
 KIT_INDEX = "kit.json"
@@ -52,21 +62,25 @@ class Difference:
 
     section: str  # "windows" or "trajectory"
     precision: str
-    row: int  # 0-based window index or trajectory row
-    column: str  # "vx", "vy", "t", "x", "y", or "rows" for a missing / extra trajectory row
+    row: int  # 0-based window index or trajectory row; -1 for a rule over the whole section
+    column: str  # "vx", "vy", "t", "x", "y", "rows" for a missing / extra row, or the rule ("p50", "path_length")
     expected: Optional[float]
     got: Optional[float]
     tolerance: Optional[float]
-    label: str = ""  # the golden window's name, or the trajectory row's time
+    label: str = ""  # the golden window's name, or the trajectory row's time; for a section rule, its finding
 
     def message(self) -> str:
         """One line naming the sample, expected vs got and the tolerance."""
+        if self.row < 0:
+            return f"{self.section} {self.precision}: {self.label}"
         where = f"{self.section} {self.precision}: " + ("window" if self.section == "windows" else "row") \
             + f" {self.row}" + (f" ({self.label})" if self.label else "")
         if self.column == "rows":
             if self.got is None:
                 return f"{where}: expected a row, the port has none (it emitted {self.row} rows)"
             return f"{where}: the port has an extra row (the kit has {self.row} rows)"
+        if self.got is not None and not math.isfinite(self.got):
+            return f"{where} {self.column}: expected {self.expected:.9g}, got {self.got:.9g} (not a finite number)"
         diff = abs(self.got - self.expected) if self.got is not None and self.expected is not None else math.nan
         return (f"{where} {self.column}: expected {self.expected:.9g}, got {self.got:.9g} "
                 f"(|diff| {diff:.3g} > tolerance {self.tolerance:.3g})")
@@ -100,11 +114,28 @@ def find_kit(path) -> Path:
     raise ConformanceInputError(f"{p}: no conformance kit ({KIT_INDEX} not found there or in {p / KIT_DIRNAME})")
 
 
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: List[Tuple[str, Any]]) -> Dict[str, Any]:
+    """A JSON object's members; a repeated key is refused (json's default keeps the last one silently)."""
+    out: Dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(f"the key {key!r} appears twice in one object")
+        out[key] = value
+    return out
+
+
 def _read_json(path: Path) -> Any:
+    """A JSON file (UTF-8, a BOM allowed as in CSV files), its objects' keys unique; ConformanceInputError else."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8-sig"), object_pairs_hook=_unique_keys)
     except OSError as exc:
         raise ConformanceInputError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    except _DuplicateKey as exc:
+        raise ConformanceInputError(f"{path}: {exc}; which value counts would be the parser's choice") from None
     except (UnicodeDecodeError, ValueError) as exc:
         raise ConformanceInputError(f"{path}: not valid JSON ({str(exc).splitlines()[0]})") from None
     except RecursionError:
@@ -120,29 +151,98 @@ def load_kit(path) -> Dict[str, Any]:
         raise ConformanceInputError(f"{kit_dir / KIT_INDEX}: not a conformance kit index of schema {KIT_SCHEMA}")
     try:
         windows = _read_json(kit_dir / index["windows"]["file"])
-        expected_windows = {p: _numbers(windows["outputs"][p]["velocity"], 2, f"kit windows {p}")
+        expected_windows = {_precision(p, "kit windows"): _numbers(windows["outputs"][p]["velocity"], 2,
+                                                                   f"kit windows {p}", finite=True)
                             for p in windows["outputs"]}
-        n_edge = int(windows.get("edge_cases", 0))
-        window_tol = {p: window_tolerances(expected_windows[p], windows["outputs"][p]["tolerance"], n_edge)
-                      for p in windows["outputs"]}
-        trajectories = {p: read_trajectory_rows(kit_dir / entry["file"]) for p, entry in index["trajectory"].items()}
-        trajectory_tol = {p: entry["tolerance"] for p, entry in index["trajectory"].items()}
+        n_edge = _edge_count(windows, expected_windows)
+        speed = _kit_speed(expected_windows, n_edge)
+        window_bounds = {p: window_bounds_of(p, windows["outputs"][p]["tolerance"], speed)
+                         for p in expected_windows}
+        window_tol = {p: window_tolerances(expected_windows[p], windows["outputs"][p]["tolerance"], n_edge,
+                                           precision=p, speed=speed) for p in expected_windows}
+        trajectories = {_precision(p, "kit trajectory"): read_trajectory_rows(kit_dir / entry["file"])
+                        for p, entry in index["trajectory"].items()}
+        trajectory_tol = {p: capped_trajectory_tolerance(p, entry["tolerance"],
+                                                         window_bounds.get(p, rules.window_ceilings(p, speed)))
+                          for p, entry in index["trajectory"].items()}
         names = list(windows["names"])
     except (KeyError, TypeError, ValueError) as exc:
         if isinstance(exc, ConformanceInputError):
             raise
         raise ConformanceInputError(f"{kit_dir}: incomplete conformance kit ({type(exc).__name__}: {exc})") from None
     return {"dir": kit_dir, "index": index, "windows": expected_windows, "window_tolerance": window_tol,
-            "window_names": names, "trajectory": trajectories, "trajectory_tolerance": trajectory_tol}
+            "window_bounds": window_bounds, "edge_cases": n_edge, "window_names": names,
+            "trajectory": trajectories, "trajectory_tolerance": trajectory_tol}
 
 
-def window_tolerances(expected: np.ndarray, tolerance: Mapping[str, Any], edge_cases: int) -> np.ndarray:
+def _edge_count(windows: Mapping[str, Any], expected: Mapping[str, np.ndarray]) -> int:
+    """The number of leading edge-case windows: an integer below the window count (a claim of the kit, so bounded:
+    at least one stream window is always judged by the stream rule)."""
+    count = windows.get("edge_cases", 0)
+    rows = min((len(v) for v in expected.values()), default=0)
+    if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count < max(rows, 1):
+        raise ConformanceInputError(f"the kit's edge_cases is {count!r}: expected an integer from 0 to {rows - 1}")
+    return count
+
+
+def _kit_speed(expected: Mapping[str, np.ndarray], n_edge: int) -> float:
+    """The typical speed of the kit's stream windows (fp32's when it has them): int8's bounds are fractions of it."""
+    reference = expected.get("fp32", next(iter(expected.values()), np.zeros((0, 2))))
+    return rules.typical_speed(reference[n_edge:])
+
+
+def _bound(value: Any, cap: float, what: str) -> float:
+    """A kit's tolerance `value`, capped at the project's `cap`; a value that is not a finite number >= 0 is an
+    unusable kit."""
+    if value is None:
+        return float(cap)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+        raise ConformanceInputError(f"the kit's {what} is {value!r}: a tolerance must be a finite number >= 0")
+    return min(float(value), float(cap))
+
+
+def window_bounds_of(precision: str, tolerance: Mapping[str, Any], speed: float) -> Dict[str, float]:
+    """The per-window bounds a port of `precision` is held to: the kit's, each capped at the project's
+    (`rules.window_ceilings`); int8 has a median and a 90th-percentile bound besides the maximum."""
+    if not isinstance(tolerance, Mapping):
+        raise ConformanceInputError(f"the kit's {precision} window tolerance is not an object")
+    ceilings = rules.window_ceilings(precision, speed)
+    return {key: _bound(tolerance.get(key), cap, f"{precision} window tolerance {key}")
+            for key, cap in ceilings.items()}
+
+
+def capped_trajectory_tolerance(precision: str, tolerance: Mapping[str, Any],
+                                bounds: Mapping[str, float]) -> Dict[str, float]:
+    """A kit trajectory's tolerance capped at the project's: grid times to 1e-6 s, the position floor to 1e-6 m,
+    the drift per estimate to the window bound times the contract's estimate interval."""
+    if not isinstance(tolerance, Mapping):
+        raise ConformanceInputError(f"the kit's {precision} trajectory tolerance is not an object")
+    return {"time_s": _bound(tolerance.get("time_s", 0.0), 1e-6, f"{precision} trajectory time_s"),
+            "position_m_floor": _bound(tolerance.get("position_m_floor", 0.0), 1e-6,
+                                       f"{precision} trajectory position_m_floor"),
+            "position_m_per_estimate": _bound(tolerance.get("position_m_per_estimate", 0.0),
+                                              bounds["max_abs"] * rules.STEP_SECONDS,
+                                              f"{precision} trajectory position_m_per_estimate")}
+
+
+EDGE_RULES = {"fp32": "scaled", "fp16": "scaled", "int8": "not_judged"}  # the project's, as verify judges them
+
+
+def window_tolerances(expected: np.ndarray, tolerance: Mapping[str, Any], edge_cases: int,
+                      precision: Optional[str] = None, speed: Optional[float] = None) -> np.ndarray:
     """Per-component tolerances ``(M, 2)`` of the golden windows, as verify judges them: ``max_abs`` on the
     stream windows; on the leading ``edge_cases`` windows ``max_abs * (1 + |v_kit|)`` (rule ``scaled``: their
-    outputs can be large) or no bound but finiteness (rule ``not_judged``: int8 clips such inputs)."""
-    max_abs = float(tolerance["max_abs"])
+    outputs can be large) or no bound but finiteness (rule ``not_judged``: int8 clips such inputs).
+
+    With `precision` (what the check does), ``max_abs`` is capped at the project's bound (int8's a fraction of
+    `speed`) and the edge rule is the project's for that precision, whatever the kit says."""
+    if precision is not None:
+        max_abs = window_bounds_of(precision, tolerance, speed or rules.MIN_TYPICAL_SPEED)["max_abs"]
+        rule = EDGE_RULES[precision]
+    else:
+        max_abs = float(tolerance["max_abs"])
+        rule = tolerance.get("edge_cases", {}).get("rule", "same")
     tol = np.full(expected.shape, max_abs)
-    rule = tolerance.get("edge_cases", {}).get("rule", "same")
     if rule == "scaled":
         tol[:edge_cases] = max_abs * (1.0 + np.abs(expected[:edge_cases]))
     elif rule == "not_judged":
@@ -153,15 +253,30 @@ def window_tolerances(expected: np.ndarray, tolerance: Mapping[str, Any], edge_c
 
 
 # ------------------------------------------------------------------------------------------ port outputs
-def _numbers(rows: Any, width: int, what: str) -> np.ndarray:
-    """A list of ``width``-number rows as float64 ``(n, width)``; ConformanceInputError naming a bad row."""
+def _as_float(value: Any) -> float:
+    """A JSON number as a float; an integer beyond float64's range (a 400-digit one) is +-inf, never an error."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
+def _numbers(rows: Any, width: int, what: str, finite: bool = False) -> np.ndarray:
+    """A list of ``width``-number rows as float64 ``(n, width)``; ConformanceInputError naming a bad row.
+
+    Non-finite values (NaN, +-Infinity, integers beyond float64) are kept for the comparison to name, unless
+    `finite` (the kit's own numbers), where they make the input unusable."""
     if not isinstance(rows, list):
         raise ConformanceInputError(f"{what}: expected a list of rows, got {type(rows).__name__}")
+    out = np.empty((len(rows), width), np.float64)
     for i, row in enumerate(rows):
         if not isinstance(row, list) or len(row) != width or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in row):
             raise ConformanceInputError(f"{what}: row {i} is {json.dumps(row)[:60]}, expected {width} numbers")
-    return np.array(rows, np.float64).reshape(len(rows), width)
+        out[i] = [_as_float(v) for v in row]
+        if finite and not np.isfinite(out[i]).all():
+            raise ConformanceInputError(f"{what}: row {i} holds a value that is not a finite number")
+    return out
 
 
 def _precision(name: Any, what: str) -> str:
@@ -176,6 +291,8 @@ def read_trajectory_rows(path: Path) -> np.ndarray:
         data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2, dtype=np.float64)
     except (OSError, ValueError) as exc:
         raise ConformanceInputError(f"{path}: not a t,x,y trajectory ({str(exc).splitlines()[0]})") from None
+    if not np.isfinite(data).all():
+        raise ConformanceInputError(f"{path}: the kit's trajectory holds a value that is not a finite number")
     return data.reshape(-1, 3)
 
 
@@ -266,10 +383,11 @@ def read_port_outputs(paths: Sequence) -> Dict[str, Dict[str, np.ndarray]]:
 
 # ------------------------------------------------------------------------------------------ comparison
 def first_exceeding(expected: np.ndarray, got: np.ndarray, tolerance: np.ndarray) -> Optional[Tuple[int, int]]:
-    """(row, column) of the first element with ``|got - expected| > tolerance`` or a non-finite ``got``, in row
-    order; None when all are within. ``tolerance`` broadcasts against the arrays."""
+    """(row, column) of the first element with ``|got - expected| > tolerance`` or a non-finite ``got`` (also
+    where the tolerance is infinite: +-Infinity is never within it), in row order; None when all are within.
+    ``tolerance`` broadcasts against the arrays."""
     with np.errstate(invalid="ignore"):
-        bad = ~(np.abs(got - expected) <= tolerance)
+        bad = ~(np.abs(got - expected) <= tolerance) | ~np.isfinite(got)
     hits = np.argwhere(bad)
     return (int(hits[0][0]), int(hits[0][1])) if hits.size else None
 
@@ -283,12 +401,29 @@ def compare_windows(kit: Mapping[str, Any], precision: str, got: np.ndarray) -> 
     if got.shape != expected.shape:
         raise ConformanceInputError(f"windows {precision}: {got.shape[0]} windows, the kit has {expected.shape[0]}")
     hit = first_exceeding(expected, got, tol)
-    if hit is None:
-        return None
-    row, col = hit
-    return Difference("windows", precision, row, WINDOW_COLUMNS[col], float(expected[row, col]),
-                      float(got[row, col]), float(tol[row, col]),
-                      kit["window_names"][row] if row < len(kit["window_names"]) else "")
+    if hit is not None:
+        row, col = hit
+        return Difference("windows", precision, row, WINDOW_COLUMNS[col], float(expected[row, col]),
+                          float(got[row, col]), float(tol[row, col]),
+                          kit["window_names"][row] if row < len(kit["window_names"]) else "")
+    return _distribution_difference(kit, precision, got)
+
+
+def _distribution_difference(kit: Mapping[str, Any], precision: str, got: np.ndarray) -> Optional[Difference]:
+    """int8's rule over the stream windows, as verify's: the median and 90th percentile of the per-window error
+    within their bounds (a port off by a consistent fraction of the speed passes no per-window maximum test)."""
+    bounds = kit.get("window_bounds", {}).get(precision, {})
+    n_edge = int(kit.get("edge_cases", 0))
+    errors = rules.per_window_errors(got[n_edge:], kit["windows"][precision][n_edge:])
+    for key, label, quantile in (("p50_abs", "median", 0.5), ("p90_abs", "90th percentile", 0.9)):
+        if key not in bounds or not errors.size:
+            continue
+        value = float(np.quantile(errors, quantile))
+        if not value <= bounds[key]:
+            return Difference("windows", precision, -1, key, None, value, bounds[key],
+                              f"{label} per-window |dv| over the {errors.size} stream windows is {value:.3g} m/s "
+                              f"> {bounds[key]:.3g} (the {precision} bound; e.g. a port at another speed)")
+    return None
 
 
 def trajectory_tolerances(tolerance: Mapping[str, Any], rows: int) -> np.ndarray:
@@ -313,11 +448,35 @@ def compare_trajectory(kit: Mapping[str, Any], precision: str, got: np.ndarray) 
         return Difference("trajectory", precision, row, TRAJECTORY_COLUMNS[col], float(expected[row, col]),
                           float(got[row, col]), float(tol[row, col]), f"t={expected[row, 0]:.6f} s")
     if expected.shape[0] == got.shape[0]:
-        return None
+        return _path_length_difference(precision, expected, got)
     if got.shape[0] < expected.shape[0]:
         return Difference("trajectory", precision, n, "rows", float(expected[n, 0]), None, None,
                           f"t={expected[n, 0]:.6f} s")
     return Difference("trajectory", precision, n, "rows", None, float(got[n, 0]), None, f"t={got[n, 0]:.6f} s")
+
+
+MIN_PATH_M = 1.0  # below this a trajectory's length is noise: its scale is not judged
+
+
+def path_length(rows: np.ndarray) -> float:
+    """The length (m) of a trajectory (N, 3) rows t, x, y: the sum of the steps between its positions."""
+    xy = np.asarray(rows, np.float64)[:, 1:3]
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum()) if len(xy) > 1 else 0.0
+
+
+def _path_length_difference(precision: str, expected: np.ndarray, got: np.ndarray) -> Optional[Difference]:
+    """A trajectory whose length differs from the kit's by more than the precision's ATE bound (a port at half
+    speed stays within a per-row bound that grows with every estimate, not within this)."""
+    want, have = path_length(expected), path_length(got)
+    if want < MIN_PATH_M:
+        return None
+    change = 100.0 * (have - want) / want
+    bound = rules.ATE_CHANGE_PCT[precision]
+    if abs(change) <= bound:
+        return None
+    return Difference("trajectory", precision, -1, "path_length", want, have, bound,
+                      f"path length {have:.4g} m against the kit's {want:.4g} m: {change:+.2f} % beyond ±{bound:g} % "
+                      f"(the {precision} ATE bound; e.g. a port at another speed)")
 
 
 def check_outputs(kit_path, output_paths: Sequence) -> CheckResult:

@@ -195,8 +195,13 @@ def window_tolerance(precision: str, entry: Mapping[str, Any], speed: float) -> 
     else:
         edge = {"rule": "not_judged", "text": "edge-case windows: outputs must be finite, values are not judged "
                                               "(as in verify: int8 clips inputs outside its calibration range)"}
+    spread = {}
+    if precision not in FIXED:  # int8 is judged as verify judges it: the body of the error distribution too
+        spread = {"p50_abs": float(bounds["p50_abs"]), "p90_abs": float(bounds["p90_abs"]),
+                  "spread_rule": "over the stream windows, the median and 90th percentile of the per-window error "
+                                 "max(|dvx|, |dvy|) are within p50_abs and p90_abs (verify_rules' int8 rule)"}
     return {"max_abs": float(bounds["max_abs"]), "unit": "m/s", "applies_to": "each of vx, vy of every stream window",
-            "edge_cases": edge, "source": source, "notes": notes}
+            **spread, "edge_cases": edge, "source": source, "notes": notes}
 
 
 def trajectory_tolerance(velocity_max_abs: float, step_seconds: float) -> dict[str, Any]:
