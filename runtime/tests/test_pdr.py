@@ -2,52 +2,16 @@
 
 import numpy as np
 import pytest
-from synthetic_motion import G, specific_force
+from synthetic_motion import G, gait
 
 from tinyio_runtime import pdr
-from tinyio_runtime.frames import quat_from_axis_angle, quat_mul, yaw_quat
+from tinyio_runtime.frames import quat_from_axis_angle, yaw_quat
 
-RATE = 200.0
-
-
-def _gait(legs, cadence_hz=2.0, pause_s=2.0, bounce=2.5, carry=None, seed=0):
-    """Walk ``legs`` = [(steps, heading_deg), ...], turning then standing ``pause_s`` between legs.
-
-    The vertical acceleration is one sine period per step (one |a| peak per step), plus a forward sway;
-    ``carry`` (4,) is the phone's orientation relative to the walker (default: texting, pitched 40 deg).
-    """
-    rng = np.random.default_rng(seed)
-    carry = quat_from_axis_angle([1.0, 0.0, 0.0], np.radians(40.0)) if carry is None else np.asarray(carry)
-    t_parts, acc_parts, q_parts = [], [], []
-    t0 = 0.0
-
-    def add(duration, heading_deg, walking):
-        nonlocal t0
-        t = t0 + np.arange(int(round(duration * RATE))) / RATE
-        tau = t - t0
-        world = np.zeros((t.size, 3))
-        if walking:
-            w = 2 * np.pi * cadence_hz
-            head = np.radians(heading_deg)
-            world[:, 2] = bounce * np.sin(w * tau)
-            fwd = 0.8 * np.sin(w * tau + 1.0)
-            world[:, 0], world[:, 1] = fwd * np.cos(head), fwd * np.sin(head)
-        # the phone's y axis faces the walking direction before the carry's tilt
-        q = np.repeat(quat_mul(yaw_quat(np.radians(heading_deg) - np.pi / 2), carry)[None], t.size, axis=0)
-        t_parts.append(t)
-        acc_parts.append(specific_force(q, world) + rng.normal(0.0, 0.05, (t.size, 3)))
-        q_parts.append(q)
-        t0 = t[-1] + 1.0 / RATE
-
-    add(pause_s, legs[0][1], False)
-    for k, (steps, heading) in enumerate(legs):
-        add(steps / cadence_hz, heading, True)
-        add(pause_s, legs[min(k + 1, len(legs) - 1)][1], False)  # turning in place, then standing
-    return np.concatenate(t_parts), np.concatenate(acc_parts), np.concatenate(q_parts)
+RATE = 200.0  # the gait generator's rate
 
 
 def test_counts_the_steps_of_a_synthetic_gait_exactly():
-    t, accel, q = _gait([(40, 0.0)])
+    t, accel, q, _ = gait([(40, 0.0)])
     steps = pdr.detect_steps(t, accel)
     assert steps.size == 40
     # one step a period, 0.5 s apart, all inside the walk (2 s to 22 s)
@@ -57,7 +21,7 @@ def test_counts_the_steps_of_a_synthetic_gait_exactly():
 
 @pytest.mark.parametrize("cadence", [1.4, 2.8])
 def test_counts_slow_and_running_cadences(cadence):
-    t, accel, q = _gait([(30, 0.0)], cadence_hz=cadence, bounce=4.0 if cadence > 2 else 2.0)
+    t, accel, q, _ = gait([(30, 0.0)], cadence_hz=cadence, bounce=4.0 if cadence > 2 else 2.0)
     assert pdr.detect_steps(t, accel).size == 30
 
 
@@ -68,7 +32,7 @@ def test_a_still_phone_takes_no_steps():
 
 
 def test_trajectory_distance_and_turn_of_an_l_shaped_walk():
-    t, accel, q = _gait([(20, 30.0), (12, 120.0)])  # 14 m, a left turn of 90 deg, 8.4 m
+    t, accel, q, _ = gait([(20, 30.0), (12, 120.0)])  # 14 m, a left turn of 90 deg, 8.4 m
     res = pdr.pdr_trajectory(t, accel, q)
     assert res.steps == 32
     assert res.distance == pytest.approx(32 * 0.7)
@@ -84,7 +48,7 @@ def test_trajectory_distance_and_turn_of_an_l_shaped_walk():
 
 
 def test_the_rotor_turns_the_whole_path():
-    t, accel, q = _gait([(10, 0.0)])
+    t, accel, q, _ = gait([(10, 0.0)])
     plain = pdr.pdr_trajectory(t, accel, q)
     turned = pdr.pdr_trajectory(t, accel, q, rotor=yaw_quat(np.pi / 2))
     assert turned.axis == plain.axis
@@ -94,7 +58,7 @@ def test_the_rotor_turns_the_whole_path():
 def test_heading_axis_in_a_pocket_is_a_horizontal_one():
     # upright in a front pocket: the phone's y axis points down, its screen (z) forward
     pocket = quat_from_axis_angle([1.0, 0.0, 0.0], np.radians(-90.0))
-    t, accel, q = _gait([(16, 0.0), (16, 90.0)], carry=pocket)
+    t, accel, q, _ = gait([(16, 0.0), (16, 90.0)], carry=pocket)
     res = pdr.pdr_trajectory(t, accel, q)
     assert res.axis != 1
     leg1, leg2 = res.xy[16] - res.xy[0], res.xy[-1] - res.xy[16]
@@ -102,7 +66,7 @@ def test_heading_axis_in_a_pocket_is_a_horizontal_one():
 
 
 def test_frequency_step_length_model():
-    t, accel, q = _gait([(30, 0.0)], cadence_hz=2.5, bounce=3.0)
+    t, accel, q, _ = gait([(30, 0.0)], cadence_hz=2.5, bounce=3.0)
     res = pdr.pdr_trajectory(t, accel, q, step_length_model="frequency")
     expected = pdr.STEP_LENGTH_M + pdr.FREQUENCY_SLOPE * (2.5 - pdr.REFERENCE_FREQUENCY_HZ)
     assert np.allclose(res.step_length, expected, rtol=0.03)

@@ -86,14 +86,17 @@ def test_cli_csv_with_ground_truth(files, capsys, tmp_path):
     # metrics are those of the estimate interpolated to the gt times it covers
     code, out, _ = run([files["model"], "-i", files["csv"], "-o", out_csv, "--json"], capsys)
     res = json.loads(out)
-    fpm = res["metrics"]["frames_per_minute"]  # from the mean gt rate: ~12000 at 200 Hz
+    # a CSV's ground truth is in a frame of its own: the headline is aligned, RoNIN's unaligned figures beside it
+    assert res["metrics"]["aligned"] is True and res["metrics"]["error"] >= 0
+    unaligned = res["metrics"]["unaligned"]
+    fpm = unaligned["frames_per_minute"]  # from the mean gt rate: ~12000 at 200 Hz
     assert abs(fpm - 12000) <= 5
     m = (files["t"] >= t_est[0]) & (files["t"] <= t_est[-1])
     ref = metrics.trajectory_metrics(metrics.interpolate_positions(t_est, pos, files["t"][m]), files["gt"][m, :2],
                                      frames_per_minute=fpm)
     assert code == 0 and res["kind"] == "csv" and res["estimates"] == len(t_est) - 1
     for k in ("ate", "rte", "pde"):
-        assert res["metrics"][k] == pytest.approx(ref[k], rel=1e-9)
+        assert unaligned[k] == pytest.approx(ref[k], rel=1e-9)
     assert res["stats"]["dropped"] == 0 and res["window"] == 200 and res["step"] == 10
 
 

@@ -47,8 +47,14 @@ REFERENCE_FREQUENCY_HZ = 1.8  # a typical walking cadence, where the frequency m
 FREQUENCY_SLOPE = 0.3  # m per Hz of step frequency (assumed)
 MIN_STEP_M, MAX_STEP_M = 0.3, 1.5
 STEP_LENGTH_MODELS = ("fixed", "frequency")
-PDR_DESCRIPTION = ("step counter: peaks of low-passed |a| (prominence >= 1 m/s^2, >= 0.25 s apart), "
-                   "0.7 m a step, heading of the most horizontal device axis in the model's frame")
+
+
+def describe(step_length_model: str = "fixed") -> str:
+    """One line defining the step counter with these constants, for reports."""
+    length = (f"{STEP_LENGTH_M:g} m a step" if step_length_model == "fixed" else
+              f"{STEP_LENGTH_M:g} m + {FREQUENCY_SLOPE:g} m/Hz x (cadence - {REFERENCE_FREQUENCY_HZ:g} Hz) a step")
+    return (f"steps at peaks of low-passed |a| (prominence >= {MIN_PROMINENCE:g} m/s^2, >= {MIN_STEP_SECONDS:g} s "
+            f"apart), {length}, heading of the most horizontal device axis in the model's frame")
 
 
 @dataclass

@@ -11,9 +11,11 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import metrics, timebase
-from .io import Recording
+from . import metrics, pdr, timebase
 from .reckoner import DeadReckoner, ReckonerStats
+from .recording import Recording
+
+MODEL_NAME, PDR_NAME = "model", "pdr"  # the keys of the baselines' comparison
 
 
 @dataclass
@@ -22,8 +24,9 @@ class ReplayResult:
     one position per inference (the streaming convention), shifted onto the ground truth's start where
     there is ground truth (dense: its position at ``t_est[0]``; waypoints: interpolated between them at
     ``t_est[0]``, the first waypoint when the estimate starts before it). ``metrics`` is None without
-    ground truth: ATE/RTE/PDE for dense ground truth, :func:`~tinyio_runtime.metrics.waypoint_metrics` for
-    waypoints (``gt_kind`` says which)."""
+    ground truth (:func:`score_recording`: ``metrics["aligned"]`` says whether the estimate was aligned).
+    ``baselines``: the model beside the step counter and standing still (:func:`baseline_comparison`),
+    ``pdr`` the step counter's trajectory; both None without ground truth or when not asked for."""
 
     t_est: np.ndarray
     pos: np.ndarray
@@ -33,6 +36,8 @@ class ReplayResult:
     origin: np.ndarray
     metrics: Optional[dict]
     gt_kind: str = "dense"
+    baselines: Optional[dict] = None
+    pdr: Optional[pdr.PDRResult] = None
 
     @property
     def realtime_factor(self) -> Optional[float]:
@@ -70,10 +75,61 @@ def score_waypoints(t_est, pos, wp_t, wp_xy) -> Optional[dict]:
         return None
 
 
+def score_recording(t_est, pos, rec: Recording, frames_per_min: Optional[int] = None) -> Optional[dict]:
+    """The metrics of a trajectory against ``rec``'s ground truth, None without (or without overlap):
+
+    * waypoints: :func:`score_waypoints` (aligned);
+    * dense, with a rotor (RoNIN: the estimate is in the ground truth's frame): RoNIN's unaligned ATE, RTE,
+      PDE (:func:`score`);
+    * dense without one (a CSV's or a motion capture's frame, the phone's arbitrary yaw): the aligned error
+      (:func:`~tinyio_runtime.metrics.aligned_error` on the truth sampled every second), with the
+      unaligned figures under ``"unaligned"`` only for reference.
+
+    ``"aligned"`` says which; ``frames_per_min`` is RTE's window (default: a minute at the truth's rate).
+    """
+    if not rec.has_gt:
+        return None
+    if rec.gt_kind == "waypoints":
+        out = score_waypoints(t_est, pos, rec.gt_t, rec.gt_xy)
+        return None if out is None else {**out, "aligned": True}
+    # RTE over one minute of ground-truth frames at their measured rate (RoNIN's 12000 at 200 Hz)
+    unaligned = score(t_est, pos, rec.gt_t, rec.gt_xy, frames_per_min)
+    if rec.rotor is not None:
+        return None if unaligned is None else {**unaligned, "aligned": False}
+    pts_t, pts_xy = metrics.truth_points(rec.gt_t, rec.gt_xy, "dense", t_est[0], t_est[-1])
+    if pts_t.shape[0] < 2:
+        return None
+    return {**metrics.aligned_error(t_est, pos, pts_t, pts_xy), "aligned": True, "unaligned": unaligned}
+
+
+def baseline_comparison(t_est, pos, rec: Recording, *, step_length_model: str = "fixed",
+                        window_s: float = metrics.WINDOW_S):
+    """The model's trajectory beside the step counter's (:func:`tinyio_runtime.pdr.recording_pdr`, the same
+    orientation and rotor) and standing still, aligned on the same ground-truth points, whole walk and
+    ``window_s`` pieces (:func:`tinyio_runtime.metrics.compare_trajectories`). Returns ``(comparison,
+    pdr_result)``; the comparison is None without ground truth or overlap, and also holds ``"pdr"``: the
+    step counter's steps, distance, length model and definition."""
+    if not rec.has_gt or rec.game_rv is None:
+        return None, None
+    steps = pdr.recording_pdr(rec, step_length_model=step_length_model)
+    origin = metrics.interpolate_positions(rec.gt_t, rec.gt_xy, steps.t[:1])[0]
+    steps.xy = steps.xy + origin
+    comparison = metrics.compare_trajectories({MODEL_NAME: (t_est, pos), PDR_NAME: (steps.t, steps.xy)},
+                                              rec.gt_t, rec.gt_xy, rec.gt_kind, window_s)
+    if comparison is not None:
+        comparison["pdr"] = {"steps": steps.steps, "distance_m": steps.distance, "axis": "xyz"[steps.axis],
+                             "step_length_model": steps.step_length_model, "definition": pdr.describe(
+                                 steps.step_length_model)}
+    return comparison, steps
+
+
 def replay(reckoner: DeadReckoner, rec: Recording, *, chunk_seconds: float = 5.0,
-           progress: Optional[Callable[[int], None]] = None) -> Optional[ReplayResult]:
+           progress: Optional[Callable[[int], None]] = None, baselines: bool = True,
+           step_length_model: str = "fixed", window_s: float = metrics.WINDOW_S) -> Optional[ReplayResult]:
     """Stream ``rec`` through ``reckoner`` in chunks (any chunking gives the same result); None when the
-    recording gave no estimate (too short, or nothing usable)."""
+    recording gave no estimate (too short, or nothing usable). With ground truth, the metrics
+    (:func:`score_recording`) and, unless ``baselines`` is False, the comparison with the step counter and
+    standing still (:func:`baseline_comparison`)."""
     n = len(rec)
     chunk = max(int(reckoner.rate * chunk_seconds), 1)
     pieces = []
@@ -92,14 +148,14 @@ def replay(reckoner: DeadReckoner, rec: Recording, *, chunk_seconds: float = 5.0
     t_est = np.concatenate([[est[0, 0] - reckoner.step_seconds], est[:, 0]])
     pos = np.vstack([[0.0, 0.0], est[:, 1:3]])
     origin = np.zeros(2)
-    result_metrics = None
+    result_metrics, comparison, steps = None, None, None
     if rec.has_gt:
         origin = metrics.interpolate_positions(rec.gt_t, rec.gt_xy, t_est[:1])[0]
         pos = pos + origin
-        if rec.gt_kind == "waypoints":
-            result_metrics = score_waypoints(t_est, pos, rec.gt_t, rec.gt_xy)
-        else:
-            # RTE over one minute of ground-truth frames at their measured rate (RoNIN's 12000 at 200 Hz)
-            result_metrics = score(t_est, pos, rec.gt_t, rec.gt_xy)
+        result_metrics = score_recording(t_est, pos, rec)
+        if baselines:
+            comparison, steps = baseline_comparison(t_est, pos, rec, step_length_model=step_length_model,
+                                                    window_s=window_s)
     return ReplayResult(t_est=t_est, pos=pos, elapsed_s=elapsed, duration_s=rec.duration, stats=reckoner.stats,
-                        origin=origin, metrics=result_metrics, gt_kind=rec.gt_kind)
+                        origin=origin, metrics=result_metrics, gt_kind=rec.gt_kind, baselines=comparison,
+                        pdr=steps)
