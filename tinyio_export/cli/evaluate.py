@@ -4,28 +4,30 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 from typing import Any
 
-from tinyio_runtime import android
-from tinyio_runtime.android import find_android_logs
+from tinyio_runtime.orientation import ORIENTATION_MODES
+from tinyio_runtime.pdr import STEP_LENGTH_MODELS
 
 from ..console import Progress, info, table
 from ..data.bundled import bundled_sequences_dir
 from ..evaluate import EvaluateInputError, evaluate_sequences, load_evaluation_sequences, predictor_for, zero_velocity
-from ..evaluate_recordings import evaluate_recordings, format_recordings_report
+from ..evaluate_recordings import evaluate_recordings, find_recordings, format_recordings_report
 from ..onnx_file import SAMPLE_RATE_HZ
 from ..util.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
 from .args import add_window_argument, dump_json, int_at_least
 
 NAME = "evaluate"
-HELP = "ATE, RTE, PDE of a checkpoint or exported model on sequences"
+HELP = "ATE, RTE, PDE of a checkpoint or exported model on sequences; aligned errors on recordings"
 DESCRIPTION = (
     "Per-sequence and mean ATE, RTE and PDE (RoNIN's definitions and "
     "trajectory reconstruction) of a .pt checkpoint or an .onnx/.ort file; on "
-    "Android sensor logs, the waypoint metrics per walk and their medians "
-    "(exit 1 if a walk was unreadable and skipped)."
+    "recordings (Android sensor logs, CSV, Sensor Logger, phyphox), the aligned metrics per walk and their "
+    "medians; with --baseline pdr, the model beside the step counter and standing still, whole walk and 30 s "
+    "pieces, with the medians per folder (exit 1 if a walk was unreadable and skipped)."
 )
 
 
@@ -38,7 +40,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "Android sensor logs (a .txt/.txt.gz file or a folder searched recursively: "
         "waypoint metrics per walk and their medians), or one recording file",
     )
-    p.add_argument("--baseline", choices=["zero-velocity"], help="evaluate a baseline instead of a model")
+    p.add_argument("--baseline", choices=["zero-velocity", "pdr"],
+                   help="zero-velocity: evaluate standing still instead of a model; pdr: the model (default: the "
+                        "bundled checkpoint) beside the step counter and standing still, on recordings and RoNIN "
+                        "folders (streamed through the runtime's input path)")
+    p.add_argument("--group-by", metavar="REGEX",
+                   help="with --baseline pdr: group the medians by this pattern's first group in each file name "
+                        "(e.g. '_NoDist_([A-Za-z]+)' for a carry) instead of by folder")
+    p.add_argument("--orientation", choices=ORIENTATION_MODES, default="auto",
+                   help="recordings' orientation: the phone's (phone), the 6-axis filter's (6axis), or the phone's "
+                        "when it has one (auto, the default)")
+    p.add_argument("--step-length", choices=STEP_LENGTH_MODELS, default="fixed",
+                   help="the step counter's step length: fixed 0.7 m (default) or linear in the cadence")
     p.add_argument("--step", type=int_at_least(1), default=10, help="window step in frames (default 10)")
     p.add_argument("--threads", type=int_at_least(1, 1024), default=1)
     p.add_argument("--json", action="store_true")
@@ -48,8 +61,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """ATE / RTE / PDE on RoNIN-layout sequences, or the waypoint metrics on Android logs."""
 
-    if args.data and (Path(args.data).is_file() or find_android_logs(args.data)):
-        return run_on_recordings(args)  # Android logs (waypoints) or a single recording file
+    if args.group_by:
+        try:
+            re.compile(args.group_by)
+        except re.error as exc:
+            raise UsageError(f"--group-by {args.group_by!r}: not a regular expression ({exc})") from None
+    if args.data and (Path(args.data).is_file() or args.baseline == "pdr" or _has_recordings(args.data)):
+        return run_on_recordings(args)  # recordings (or every RoNIN folder, streamed, beside the step counter)
 
     data = args.data or bundled_sequences_dir("heldout")
     try:
@@ -95,14 +113,20 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_CHECK_FAILED if skipped else EXIT_OK
 
 
+def _has_recordings(data: str) -> bool:
+    """Does ``data`` hold recordings other than RoNIN sequence folders (those keep RoNIN's reconstruction)?"""
+    return any(not (p.is_dir() and (p / "data.hdf5").is_file()) for p in find_recordings(data))
+
+
 def run_on_recordings(args: Any) -> int:
-    """`tinyio-export evaluate MODEL --data LOGS`: the recordings form of the command (exit 1 if a walk was
+    """`tinyio-export evaluate MODEL --data RECORDINGS`: the recordings form of the command (exit 1 if a walk was
     skipped, 2 if none could be read)."""
 
-    paths = android.find_android_logs(args.data) or [Path(args.data)]
-    if args.baseline:
+    paths = find_recordings(args.data) or [Path(args.data)]
+    baseline = getattr(args, "baseline", None)
+    if baseline == "zero-velocity":
         if args.model:
-            raise UsageError("give a model or --baseline, not both")
+            raise UsageError("give a model or --baseline zero-velocity, not both")
 
         window = 200  # the paper's and the bundled model's window: only when the windows start matters here
         predict, source, rate = zero_velocity, "zero-velocity baseline", float(SAMPLE_RATE_HZ)
@@ -116,7 +140,11 @@ def run_on_recordings(args: Any) -> int:
     if args.step < 1:
         raise UsageError("--step must be >= 1")
     bar = Progress(len(paths), "evaluate")
-    result = evaluate_recordings(predict, paths, window, args.step, rate, progress=lambda name: bar.update(1, name))
+    result = evaluate_recordings(predict, paths, window, args.step, rate, progress=lambda name: bar.update(1, name),
+                                 baseline=baseline, orientation=getattr(args, "orientation", "auto"),
+                                 root=Path(args.data) if Path(args.data).is_dir() else None,
+                                 group_by=getattr(args, "group_by", None),
+                                 step_length_model=getattr(args, "step_length", "fixed"))
     bar.close()
     if not result["walks"]:  # nothing could be read: unusable input, not a failed check
         first = result["skipped"][0]["reason"]
