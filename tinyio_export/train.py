@@ -20,6 +20,7 @@ from torch import nn
 
 from .checkpoint import save_checkpoint
 from .console import Progress, info
+from .data.augment import PRESETS, augment_batch
 from .data.windows import WindowSet, rotate_horizontally
 from .nets import ModelConfig, build_model, default_config
 from .util.files import atomic_write
@@ -82,6 +83,7 @@ class TrainSettings:
     seed: int = 0
     threads: int = 1
     max_batches_per_epoch: int | None = None  # cap for quick runs (tests, smoke checks)
+    augment: str = "none"  # a preset of data.augment.PRESETS ("robust": for other phones, people, carries)
 
 
 def _evaluate_loss(model: nn.Module, data: WindowSet, batch_size: int) -> float:
@@ -108,6 +110,8 @@ def train(
     state exist. TrainInputError (exit 2) otherwise.
     """
     config = config or default_config(settings.arch)
+    if settings.augment not in PRESETS:
+        raise TrainInputError(f"unknown augmentation {settings.augment!r} (one of {', '.join(PRESETS)})")
     if len(train_data) == 0 or len(val_data) == 0:
         raise ValueError("training needs at least one training and one validation window")
     out = Path(out)
@@ -167,7 +171,7 @@ def _train(train_data: WindowSet, val_data: WindowSet, out: Path, resume_path: P
         running, start_time = 0.0, time.perf_counter()
         for b in range(n_batches):
             rows = order[b * settings.batch_size:(b + 1) * settings.batch_size]
-            x, y = train_data.batch(rows)
+            x, y = augment_batch(train_data, rows, rng, PRESETS[settings.augment])
             x, y = rotate_horizontally(x, y, rng.uniform(0, 2 * np.pi, len(rows)))
             loss = nn.functional.mse_loss(model(torch.from_numpy(x)), torch.from_numpy(y))
             optimizer.zero_grad(set_to_none=True)

@@ -49,6 +49,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--threads", type=int_at_least(1, 1024), default=1, help="torch threads (1 is fastest on a shared 2-core CPU)"
     )
+    p.add_argument(
+        "--augment",
+        choices=["none", "robust"],
+        default="none",
+        help="training augmentations: none (RoNIN's random horizontal rotation only) or robust (also random "
+        "scaling of the dynamic acceleration, time warp, tilt, sensor biases and noise: for other phones, people "
+        "and carries; docs/training.md)",
+    )
     p.add_argument("--max-batches", type=int_at_least(1), help="cap batches per epoch (quick runs)")
     p.add_argument("--resume", action="store_true", help="continue from <out>.resume")
     p.add_argument("--force", action="store_true", help="overwrite --out")
@@ -100,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
         threads=args.threads,
         plateau_patience=args.patience,
         max_batches_per_epoch=args.max_batches,
+        augment=args.augment,
     )
     if out.exists() and not (args.force or args.resume):
         raise UsageError(f"{out} exists; pass --force to overwrite it (or --resume to continue its run)")
