@@ -11,9 +11,9 @@ RATE = 200.0
 H = 1.0 / RATE
 
 
-@pytest.fixture(scope="module", params=S.PLACEMENTS)
+@pytest.fixture(scope="module", params=S.ALL_PLACEMENTS)
 def clean(request):
-    """Noise-free 2-minute sequence per placement."""
+    """Noise-free 2-minute sequence per placement (the swinging hand too)."""
     return S.simulate_sequence(11, 2.0, noise=False, placement=request.param)
 
 
@@ -66,7 +66,7 @@ def _qmul(p, q):
     ])
 
 
-@pytest.mark.parametrize("placement", S.PLACEMENTS)
+@pytest.mark.parametrize("placement", S.ALL_PLACEMENTS)
 def test_gyro_is_body_rate_of_orientation(placement):
     # finite-difference check: conj(q_k) q_{k+1} ~ exp(w_mid * h). Checked at 1 kHz: the midpoint rule's own
     # error (~ h^2 Omega^2 / 8 of the content at Omega) would exceed the tolerance at 200 Hz on the simulated
@@ -101,6 +101,42 @@ def test_speeds_gait_and_motion_in_range():
     az = tr["phone_acc"][:, 2]
     assert az[walking].std() > 0.5
     assert np.abs(az[s == 0]).max() < 0.05  # only slow placement drift remains when standing
+
+
+def test_running_is_faster_with_a_runners_cadence_and_exact_like_walking():
+    sim = S.simulate_sequence(3, 3.0, noise=False, placement="pocket", gait="run")
+    tr = sim["truth"]
+    s = tr["speed"]
+    running = s >= 1.8
+    assert running.mean() > 0.5 and s.max() <= 3.5
+    f = tr["step_freq"][running]
+    assert f.min() > 2.2 and f.max() < 3.3  # 130-200 steps a minute
+    walk = S.simulate_sequence(3, 3.0, noise=False, placement="pocket")["truth"]
+    assert tr["phone_acc"][running, 2].std() > 1.5 * walk["phone_acc"][walk["speed"] >= 0.4, 2].std()
+    a_world = F.quat_rotate(sim["tango_ori"], sim["acce"]) - [0.0, 0.0, S.GRAVITY]
+    np.testing.assert_allclose(a_world, tr["phone_acc"], atol=1e-9)
+    assert sim["info"]["gait"] == "run"
+
+
+def test_a_swinging_hand_turns_at_stride_frequency():
+    sim = S.simulate_sequence(5, 2.0, noise=False, placement="swing")
+    tr = sim["truth"]
+    walking = tr["speed"] >= 0.8
+    w = np.linalg.norm(tr["gyro"][walking], axis=1)
+    assert 1.0 < w.mean() < 4.0  # rad/s: real swinging hands measure 2-3 (Tyrex, Nexus 5)
+    spectrum = np.abs(np.fft.rfft(tr["gyro"][walking, 1] - tr["gyro"][walking, 1].mean()))
+    freqs = np.fft.rfftfreq(int(walking.sum()), H)
+    stride = np.median(tr["step_freq"][walking]) / 2
+    assert abs(freqs[np.argmax(spectrum)] - stride) < 0.15  # one swing per two steps
+
+
+def test_datasets_cycle_through_the_placements_and_gaits_asked_for(tmp_path):
+    paths = S.simulate_dataset(tmp_path, 4, 0.1, seed=0, placements=("swing", "hand"), gaits=("walk", "run"))
+    infos = [R.load_sequence(p).info for p in paths]
+    assert [(i["placement"], i["gait"]) for i in infos] == [
+        ("swing", "walk"), ("hand", "walk"), ("swing", "run"), ("hand", "run")]
+    with pytest.raises(ValueError, match="unknown gait"):
+        S.simulate_sequence(1, 0.1, gait="crawl")
 
 
 def test_walking_shakes_the_phone_above_the_gait_band():

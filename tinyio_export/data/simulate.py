@@ -78,6 +78,12 @@ SURGE_PHASE = 0.0  # rad, surge relative to the bounce's fundamental
 
 #: Walking speeds (m/s): most walks near a preferred speed, the rest spread over the whole range.
 WALK_SPEED = {"min": 0.45, "max": 1.7, "preferred": 1.2, "preferred_sd": 0.25, "preferred_share": 0.7}
+#: Running speeds (m/s), the ``run`` gait: jogging to a fast run (the bounce and impacts grow with speed).
+RUN_SPEED = {"min": 1.8, "max": 3.4, "preferred": 2.5, "preferred_sd": 0.35, "preferred_share": 0.7}
+#: Running step frequency (Hz) = cadence * (at_1.8 + per_ms * (speed - 1.8)): runners lengthen the stride more
+#: than they quicken the step (150-185 steps a minute from jogging to a fast run).
+RUN_STEP_FREQ = {"at_1.8": 2.5, "per_ms": 0.15}
+GAITS = {"walk": WALK_SPEED, "run": RUN_SPEED}
 #: Step frequency (Hz) = cadence * (at_0.4 + per_ms * (speed - 0.4)), cadence drawn per walker.
 STEP_FREQ = {"at_0.4": 1.45, "per_ms": 0.45, "cadence": (0.95, 1.12)}
 #: Gait amplitudes given as accelerations (m/s^2, sinusoid amplitude at full walking, drawn per walker), turned
@@ -96,6 +102,9 @@ IMPACT_DECAY = 0.75
 IMPACT = {"vertical": (0.7, 1.7), "horizontal": (0.28, 0.63), "rate": (0.11, 0.22), "phase_wander": 0.15}
 
 PLACEMENTS = ("hand", "pocket", "bag")
+#: Every placement :func:`simulate_sequence` knows: the default three (which the bundled splits cycle through,
+#: so those stay as they were) and ``swing`` (in the hand of an arm swinging at the walker's side).
+ALL_PLACEMENTS = PLACEMENTS + ("swing",)
 SEQUENCE_KEYS = ("ts", "gyro_uncalib", "acce", "game_rv", "tango_pos", "tango_ori")
 
 #: Phone-grade sensor error model (per-axis standard deviations).
@@ -247,25 +256,24 @@ def _random_quat(rng):
 # --------------------------------------------------------------------------- schedules
 
 
-def _walk_speed(rng) -> float:
+def _walk_speed(rng, w: dict = WALK_SPEED) -> float:
     """A walking speed: near the preferred speed (normal, clipped) or anywhere in the range (uniform)."""
-    w = WALK_SPEED
     if rng.random() < w["preferred_share"]:
         return float(np.clip(rng.normal(w["preferred"], w["preferred_sd"]), w["min"], w["max"]))
     return float(rng.uniform(w["min"], w["max"]))
 
 
-def _speed_schedule(rng, duration):
+def _speed_schedule(rng, duration, speeds: dict = WALK_SPEED):
     starts, durs, deltas = [], [], []
     level = 0.0
     t = rng.uniform(1.0, 3.0)  # initial standstill
     while t < duration:
         if level == 0.0:
-            target, dur = _walk_speed(rng), rng.uniform(1.0, 2.5)
+            target, dur = _walk_speed(rng, speeds), rng.uniform(1.0, 2.5)
         elif rng.random() < 0.22:
             target, dur = 0.0, rng.uniform(1.0, 2.0)
         else:
-            target = _walk_speed(rng)
+            target = _walk_speed(rng, speeds)
             dur = 1.0 + 2.0 * abs(target - level)
         starts.append(t)
         durs.append(dur)
@@ -361,8 +369,25 @@ def _placement_model(placement, rng, tau, s, k, phi, inv_w2):
         off = [pivot[0] - arm * sb, pivot[1] + arm * (sa * cb), pivot[2] - arm * (ca * cb)]
         dyn = [(_X, lat), (_Y, fwd), (_Z, _sines(tau, rng, 0.3, (20, 90)))]
         base = _random_quat(rng)
+    elif placement == "swing":
+        # a pendulum from the shoulder at stride frequency (the arm swings once per two steps), +-15-35 deg
+        arm = rng.uniform(0.55, 0.7)
+        pivot = np.array([rng.uniform(-0.05, 0.05), -side * rng.uniform(0.18, 0.25), rng.uniform(0.12, 0.25)])
+        # (k, not gait: the swing's angle does not grow with speed; its accelerations do, with the frequency)
+        fwd = k * rng.uniform(0.3, 0.6) * (0.5 * phi + _locked_phase(rng)).sin() + _sines(tau, rng, 0.03, (8, 30))
+        lat = k * rng.uniform(0.02, 0.06) * (phi + _locked_phase(rng)).sin() + _sines(tau, rng, 0.03, (8, 30))
+        sa, ca, sb, cb = lat.sin(), lat.cos(), fwd.sin(), fwd.cos()
+        off = [pivot[0] - arm * sb, pivot[1] + arm * (sa * cb), pivot[2] - arm * (ca * cb)]
+        dyn = [(_X, lat), (_Y, fwd), (_Z, _sines(tau, rng, 0.1, (20, 90)))]
+        # held along the arm (top down or up), screen towards the thigh or away, loosely
+        base = frames.quat_mul(_qaxis(_Z, -np.pi / 2), _qaxis(_X, -np.pi / 2))
+        if rng.random() < 0.5:
+            base = frames.quat_mul(base, _qaxis(_Z, np.pi))
+        if rng.random() < 0.5:
+            base = frames.quat_mul(base, _qaxis(_Y, rng.choice([-0.5, 0.5]) * np.pi))
+        base = frames.quat_mul(base, frames.quat_from_rotvec(rng.normal(0.0, 0.2, 3)))
     else:
-        raise ValueError(f"unknown placement {placement!r}; expected one of {PLACEMENTS}")
+        raise ValueError(f"unknown placement {placement!r}; expected one of {ALL_PLACEMENTS}")
     off = [_Jet.lift(o) if isinstance(o, _Jet) else _Jet(np.full(n, float(o)), 0.0, 0.0) for o in off]
     return off, dyn, base, side
 
@@ -405,7 +430,7 @@ def check_simulation_size(minutes: float, sequences: int = 1, rate_hz: float = 2
 
 
 def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool = True,
-                      placement: Optional[str] = None, imu: Optional[dict] = None) -> dict:
+                      placement: Optional[str] = None, imu: Optional[dict] = None, gait: str = "walk") -> dict:
     """Simulate one walk with a phone; returns RoNIN-layout arrays, ``info`` and ``truth``.
 
     Keys ``ts`` (N,), ``gyro_uncalib`` (N,3), ``acce`` (N,3), ``game_rv`` (N,4),
@@ -419,9 +444,11 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
 
     ``noise=False`` gives ideal sensors (no bias, noise, scale error or
     game_rv drift; a constant game_rv yaw offset remains) on the *same*
-    trajectory. ``placement`` is one of :data:`PLACEMENTS` (random if None);
-    ``imu`` overrides entries of :data:`PHONE_IMU`. Deterministic for a seed
-    (an int or a sequence of ints).
+    trajectory. ``placement`` is one of :data:`ALL_PLACEMENTS` (random among
+    :data:`PLACEMENTS` if None); ``gait`` one of :data:`GAITS` (``run``: the
+    same walker model at running speeds, :data:`RUN_SPEED`); ``imu``
+    overrides entries of :data:`PHONE_IMU`. Deterministic for a seed (an int
+    or a sequence of ints).
     """
     check_simulation_size(minutes, rate_hz=rate_hz)
     cfg = dict(PHONE_IMU)
@@ -445,11 +472,13 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
 
     if placement is None:
         placement = PLACEMENTS[int(rng.integers(len(PLACEMENTS)))]
-    elif placement not in PLACEMENTS:
-        raise ValueError(f"unknown placement {placement!r}; expected one of {PLACEMENTS}")
+    elif placement not in ALL_PLACEMENTS:
+        raise ValueError(f"unknown placement {placement!r}; expected one of {ALL_PLACEMENTS}")
+    if gait not in GAITS:
+        raise ValueError(f"unknown gait {gait!r}; expected one of {tuple(GAITS)}")
 
     # walker: speed and heading
-    s = _ramps(tau, *_speed_schedule(rng, duration)) * (1.0 + _sines(tau, rng, 0.02, (10, 40), 2))
+    s = _ramps(tau, *_speed_schedule(rng, duration, GAITS[gait])) * (1.0 + _sines(tau, rng, 0.02, (10, 40), 2))
     psi = rng.uniform(-np.pi, np.pi) + _ramps(tau, *_heading_schedule(rng, duration)) \
         + _sines(tau, rng, 0.05, (6, 30))
     cpsi, spsi = psi.cos(), psi.sin()
@@ -459,7 +488,10 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
 
     # gait
     cadence = rng.uniform(*STEP_FREQ["cadence"])
-    step_freq = cadence * (STEP_FREQ["at_0.4"] + (s - 0.4) * STEP_FREQ["per_ms"])
+    if gait == "run":
+        step_freq = cadence * (RUN_STEP_FREQ["at_1.8"] + (s - 1.8) * RUN_STEP_FREQ["per_ms"])
+    else:
+        step_freq = cadence * (STEP_FREQ["at_0.4"] + (s - 0.4) * STEP_FREQ["per_ms"])
     phi = _integrate(2.0 * np.pi * step_freq, h, rng.uniform(0.0, 2.0 * np.pi))
     c2 = 0.25**2
     k = s.apply(lambda x: x * x / (x * x + c2),
@@ -484,7 +516,8 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
 
     # phone
     off, dyn, base, side = _placement_model(placement, rng, tau, s, k, phi, inv_w2)
-    f0 = cadence * (STEP_FREQ["at_0.4"] + 0.8 * STEP_FREQ["per_ms"])  # the step frequency at 1.2 m/s
+    f0 = cadence * (RUN_STEP_FREQ["at_1.8"] + 0.7 * RUN_STEP_FREQ["per_ms"] if gait == "run"  # at 2.5 m/s
+                    else STEP_FREQ["at_0.4"] + 0.8 * STEP_FREQ["per_ms"])  # the step frequency at 1.2 m/s
     phi_w = phi + _sines(tau, rng, IMPACT["phase_wander"], (2.0, 8.0))
     i_v, i_f, i_l = _impacts(rng, k, s, phi_w, f0, [IMPACT["vertical"]] + [IMPACT["horizontal"]] * 2, rate=False)
     phone = [
@@ -527,6 +560,7 @@ def simulate_sequence(seed, minutes: float, rate_hz: float = 200, *, noise: bool
         "simulator": "tinyio_export.data.simulate",
         "device": "simulated-phone",
         "placement": placement,
+        "gait": gait,
         "side": "right" if side > 0 else "left",
         "seed": seed if isinstance(seed, (int, np.integer)) else [int(x) for x in np.atleast_1d(seed)],
         "noise": bool(noise),
@@ -572,12 +606,14 @@ def sequence_seed(seed: int, index: int) -> int:
 
 def simulate_dataset(out_dir, sequences: int, minutes: float, seed: int,
                      progress: Optional[Callable[[int, int], None]] = None, *,
-                     rate_hz: float = 200, noise: bool = True) -> list:
+                     rate_hz: float = 200, noise: bool = True, placements: tuple = PLACEMENTS,
+                     gaits: tuple = ("walk",)) -> list:
     """Write ``sequences`` simulated sequences to ``out_dir/seq_000``, ``seq_001``, ...; returns their paths.
 
     Sequence ``i`` uses seed :func:`sequence_seed(seed, i) <sequence_seed>`;
-    placements cycle through :data:`PLACEMENTS` (starting at ``seed % 3``) so
-    every placement is represented. Each folder is written atomically
+    placements cycle through ``placements`` (default :data:`PLACEMENTS`,
+    starting at ``seed % len(placements)``) so every placement is represented,
+    and each full cycle takes the next of ``gaits`` (default walking only). Each folder is written atomically
     (existing ones are replaced). ``progress(i, n)`` is called after each
     sequence with ``i`` = number of sequences written so far (1..n).
     """
@@ -590,7 +626,8 @@ def simulate_dataset(out_dir, sequences: int, minutes: float, seed: int,
     with guarded_output(out, directory=True, in_place=True, stale=SEQUENCE_STAGING, stale_in=out,
                         needed_bytes=_needed_bytes(n, minutes, rate_hz)):
         out.mkdir(parents=True, exist_ok=True)
-        return _simulate_into(out, n, minutes, seed, progress, rate_hz=rate_hz, noise=noise)
+        return _simulate_into(out, n, minutes, seed, progress, rate_hz=rate_hz, noise=noise,
+                              placements=tuple(placements), gaits=tuple(gaits))
 
 
 # What a killed write_sequence leaves in the dataset folder (removed by the next run, under its lock), and the
@@ -606,11 +643,14 @@ def _needed_bytes(sequences: int, minutes: float, rate_hz: float) -> int:
 
 
 def _simulate_into(out: Path, n: int, minutes: float, seed: int, progress: Optional[Callable[[int, int], None]], *,
-                   rate_hz: float, noise: bool) -> list:
+                   rate_hz: float, noise: bool, placements: tuple = PLACEMENTS,
+                   gaits: tuple = ("walk",)) -> list:
     paths = []
     for i in range(n):
+        k = int(seed) + i
         sim = simulate_sequence(sequence_seed(seed, i), minutes, rate_hz, noise=noise,
-                                placement=PLACEMENTS[(int(seed) + i) % len(PLACEMENTS)])
+                                placement=placements[k % len(placements)],
+                                gait=gaits[(k // len(placements)) % len(gaits)])
         info = dict(sim["info"], dataset_seed=int(seed), index=i)
         paths.append(write_sequence(out / f"seq_{i:03d}", info=info, **{key: sim[key] for key in SEQUENCE_KEYS}))
         if progress is not None:
