@@ -148,7 +148,8 @@ def test_a_bom_is_read_in_json_as_in_csv(tmp_path, capsys):
     assert port.read_bytes().startswith(b"\xef\xbb\xbf")
     code, out, err = _check(capsys, kit, port)
     assert code == 0 and "CONFORMS" in out, err
-    csv = "precision,window,vx,vy\n" + "".join(f"fp32,{i},{float(a)!r},{float(b)!r}\n" for i, (a, b) in enumerate(v["fp32"]))
+    rows = [f"fp32,{i},{float(a)!r},{float(b)!r}\n" for i, (a, b) in enumerate(v["fp32"])]
+    csv = "precision,window,vx,vy\n" + "".join(rows)
     code, out, err = _check(capsys, kit, _port(tmp_path, csv, "port.csv", encoding="utf-8-sig"))
     assert code == 0, err
 
