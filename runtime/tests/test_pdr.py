@@ -10,6 +10,11 @@ from tinyio_runtime.frames import quat_from_axis_angle, yaw_quat
 RATE = 200.0  # the gait generator's rate
 
 
+def _turn_deg(a, b):
+    """The signed angle from 2-D vector ``a`` to ``b``, degrees."""
+    return np.degrees(np.arctan2(a[0] * b[1] - a[1] * b[0], np.dot(a, b)))
+
+
 def test_counts_the_steps_of_a_synthetic_gait_exactly():
     t, accel, q, _ = gait([(40, 0.0)])
     steps = pdr.detect_steps(t, accel)
@@ -40,7 +45,7 @@ def test_trajectory_distance_and_turn_of_an_l_shaped_walk():
     leg1, leg2 = corner - res.xy[0], res.xy[-1] - corner
     assert np.linalg.norm(leg1) == pytest.approx(14.0, rel=1e-6)
     assert np.linalg.norm(leg2) == pytest.approx(8.4, rel=1e-6)
-    turn = np.degrees(np.arctan2(np.cross(leg1, leg2), np.dot(leg1, leg2)))
+    turn = _turn_deg(leg1, leg2)
     assert turn == pytest.approx(90.0, abs=1.0)
     # the trajectory spans the recording: origin at its start, the last position held to its end
     assert res.t[0] == t[0] and res.t[-1] == t[-1] and np.all(np.diff(res.t) >= 0)
@@ -62,7 +67,7 @@ def test_heading_axis_in_a_pocket_is_a_horizontal_one():
     res = pdr.pdr_trajectory(t, accel, q)
     assert res.axis != 1
     leg1, leg2 = res.xy[16] - res.xy[0], res.xy[-1] - res.xy[16]
-    assert np.degrees(np.arctan2(np.cross(leg1, leg2), np.dot(leg1, leg2))) == pytest.approx(90.0, abs=1.0)
+    assert _turn_deg(leg1, leg2) == pytest.approx(90.0, abs=1.0)
 
 
 def test_frequency_step_length_model():
