@@ -52,7 +52,7 @@ def test_find_recordings_and_groups(data):
     assert [p.name for p in found] == ["w1.txt.gz", "anna_Texting.csv", "ben_Pocket.csv", "ben_Texting.csv"]
     assert group_of(found[1], data["root"]) == "lab"
     assert group_of(found[1], data["root"], r"_([A-Za-z]+)\.csv") == "Texting"
-    assert group_of(found[0], data["root"], r"_([A-Za-z]+)\.csv") == "other"
+    assert group_of(found[0], data["root"], r"_([A-Za-z]+)\.csv") == "floor"  # no match: its folder
 
 
 def test_baseline_pdr_medians_per_folder(data, capsys):

@@ -93,12 +93,10 @@ def find_recordings(data: str | os.PathLike) -> list[Path]:
 
 def group_of(path: Path, root: Path, pattern: Optional[str] = None) -> str:
     """The group a walk's medians go into: the first group (or the match) of ``pattern`` searched in the
-    walk's file name, ``"other"`` when it does not match; without a pattern, its folder relative to ``root``
+    walk's file name; without a pattern, or when it does not match, the walk's folder relative to ``root``
     (``"."`` for the root itself)."""
-    if pattern:
-        m = re.search(pattern, path.name)
-        if not m:
-            return "other"
+    m = re.search(pattern, path.name) if pattern else None
+    if m:
         return m.group(1) if m.groups() else m.group(0)
     try:
         rel = path.parent.relative_to(root) if path != root else Path(".")

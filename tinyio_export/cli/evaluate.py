@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "folders (streamed through the runtime's input path)")
     p.add_argument("--group-by", metavar="REGEX",
                    help="with --baseline pdr: group the medians by this pattern's first group in each file name "
-                        "(e.g. '_NoDist_([A-Za-z]+)' for a carry) instead of by folder")
+                        "(e.g. '_NoDist_([A-Za-z]+)' for a carry) instead of by folder (a name it misses: its folder)")
     p.add_argument("--orientation", choices=ORIENTATION_MODES, default="auto",
                    help="recordings' orientation: the phone's (phone), the 6-axis filter's (6axis), or the phone's "
                         "when it has one (auto, the default)")
