@@ -33,10 +33,11 @@ it one); accelerometer and gyroscope are required.
 sensor wait in a small sorted buffer until every stream is :data:`REORDER_S` past them, then the
 accelerometer samples are put on the timeline and written into the output arrays: memory is the
 recording's arrays plus a few seconds of lines, whatever the file's length, and a line longer than
-:data:`~tinyio_runtime.tables.MAX_LINE_BYTES` is skipped without being held whole. A line more than
-:data:`REORDER_S` behind the newest line of its sensor would change samples already written: it is dropped
-and counted (``meta["late_lines"]``; real logs are in time order). The result is the same as sorting the
-whole file.
+:data:`~tinyio_runtime.tables.MAX_LINE_BYTES` is skipped without being held whole. A line that comes, in a
+later chunk of the file, more than :data:`REORDER_S` behind the newest line of its sensor would change samples
+already written: it is dropped and counted (``meta["late_lines"]``; the 571 real walks of site1 have none:
+their lines are in time order). Otherwise the result is the same as sorting the whole file (checked bit for
+bit against the whole-file reader on those walks and the conformance kit's event log).
 
 Waypoints become sparse ground truth (``Recording.gt_kind == "waypoints"``). Uncalibrated sensors and
 every other record type are ignored and counted per type; unparseable lines (wrong field count,
@@ -85,6 +86,7 @@ MAX_TIME_DIGITS = 19  # a longer time stamp is no Unix time in any unit
 REORDER_S = 2.0  # a line up to this far behind the newest line of its sensor is sorted in
 BLOCK_LINES = 65536  # lines parsed between two merges
 QUANTISED_HINT_FRACTION = 0.5  # repeats above this with 1 ms steps: the stamps are likely whole seconds
+HEAD_SAMPLES = 4096  # the first lines of a stream tell its time unit (bounded work, whatever the length)
 
 _RECORD_KINDS = tuple(FIELD_COUNTS)
 _ROTATIONS = (ROTATION, GAME_ROTATION)
@@ -187,12 +189,16 @@ class _Stream:
         self.lines = 0  # usable lines
         self.duplicates = 0
         self.late = 0
+        self.head: List[float] = []  # the first HEAD_SAMPLES times, for the time unit
+        self.min_step = math.inf  # the smallest step between distinct times seen side by side
 
     def add(self, t: np.ndarray, v: np.ndarray) -> None:
         """Sort the new lines ``t`` (s), ``v`` in (file order) with the waiting ones."""
         if not t.size:
             return
         self.lines += t.shape[0]
+        if len(self.head) < HEAD_SAMPLES:
+            self.head.extend(t[:HEAD_SAMPLES - len(self.head)].tolist())
         at_bound = t == self.bound  # a repeat of a line already written, or of the waiting one at the bound
         early = t < self.bound
         if early.any() or at_bound.any():
@@ -207,6 +213,8 @@ class _Stream:
         both_t, both_v = np.concatenate([self.t, t]), np.concatenate([self.v, v])
         self.t, self.v, repeats = sorted_unique(both_t, both_v)
         self.duplicates += repeats
+        if self.t.shape[0] > 1:
+            self.min_step = min(self.min_step, float(np.min(np.diff(self.t))))
 
 
 @dataclass
@@ -397,24 +405,23 @@ def _missing_message(path: Path, reader: _LogReader, missing: List[str]) -> str:
     return f"{path}: cannot dead-reckon: no {' or '.join(missing)} lines (the file has {has}{extra})"
 
 
-def _time_problem(reader: _LogReader, t: np.ndarray) -> Optional[str]:
-    """Why the accelerometer's time stamps are not the format's milliseconds, or None."""
-    acc = reader.acc
-    steps = np.diff(t)
-    quantum_ms = float(steps[steps > 0].min()) * 1000.0 if np.any(steps > 0) else 0.0
-    quantised = timebase.quantised_message(acc.lines, acc.duplicates, round(quantum_ms, 6), "ms")
+def _time_problem(stream: _Stream) -> Optional[str]:
+    """Why a stream's time stamps are not the format's milliseconds (quantised, or in another unit), or None.
+    From counts kept while reading and the stream's first lines: no pass over the whole recording."""
+    quantum_ms = round(stream.min_step * 1000.0, 6) if math.isfinite(stream.min_step) else 0.0
+    quantised = timebase.quantised_message(stream.lines, stream.duplicates, quantum_ms, "ms")
     if quantised:
-        if acc.duplicates > QUANTISED_HINT_FRACTION * acc.lines and round(quantum_ms, 6) == 1.0:
+        if stream.duplicates > QUANTISED_HINT_FRACTION * stream.lines and quantum_ms == 1.0:
             quantised += " (steps of 1 between distinct stamps: whole seconds, not milliseconds?)"
-        return f"{ACCEL} {quantised}"
-    step_ms = timebase.median_step(t) * 1000.0
+        return f"{stream.kind} {quantised}"
+    step_ms = timebase.median_step(np.sort(np.array(stream.head))) * 1000.0
     units = timebase.plausible_units(step_ms)
     if not units or "milliseconds" in units:
         return None
     unit = units[-1]
     scale = dict(timebase.TIME_UNITS)[unit]
-    return (f"{ACCEL} time stamps look like {unit}, not the format's milliseconds (median step {step_ms:.6g}: "
-            f"{1.0 / (step_ms * scale):.4g} Hz in {unit}, {1000.0 / step_ms:.3g} Hz in milliseconds)")
+    return (f"{stream.kind} time stamps look like {unit}, not the format's milliseconds (median step "
+            f"{step_ms:.6g}: {1.0 / (step_ms * scale):.4g} Hz in {unit}, {1000.0 / step_ms:.3g} Hz in milliseconds)")
 
 
 def _orientation_candidates(counts: Dict[str, int]) -> List[Optional[str]]:
@@ -447,14 +454,14 @@ def read_android_log(path) -> Recording:
     missing = [k for k in (ACCEL, GYRO) if reader.usable[k] < 2]
     if missing:
         raise RecordingError(_missing_message(p, reader, missing))
+    problem = _time_problem(reader.acc)  # before the overlap: time stamps in another unit leave none
+    if problem:
+        raise RecordingError(f"{p}: {problem}")
     out = reader.out
     if out.rows < 2:
         streams = f"gyroscope and {orientation}" if orientation else "gyroscope"
         raise RecordingError(f"{p}: the accelerometer and {streams} lines do not overlap in time")
     t = out.t[:out.rows]
-    problem = _time_problem(reader, t)
-    if problem:
-        raise RecordingError(f"{p}: {problem}")
     rec = Recording(name=_recording_name(p), path=p, kind="android", t=t, gyro=out.gyro[:out.rows],
                     accel=out.accel[:out.rows], game_rv=out.q[:out.rows] if out.q is not None else None,
                     malformed_rows=reader.malformed, gt_kind="waypoints")

@@ -197,9 +197,9 @@ def read_csv_recording(path) -> Recording:
     t, gyro, accel = fields[0][:, 0], fields[1], fields[2]
     game_rv = fields[3] if layout["quat"] else None
     gt = fields[-1] if layout["gt"] else None
-    for problem in (timebase.quantisation_problem(t), timebase.time_unit_problem(t)):
-        if problem:
-            raise RecordingError(f"{p}: column t: {problem}")
+    problem = timebase.time_problem(t)
+    if problem:
+        raise RecordingError(f"{p}: column t: {problem}")
     convention = conventions.accel_convention(accel, game_rv)
     if convention.factor != 1.0:
         accel *= convention.factor

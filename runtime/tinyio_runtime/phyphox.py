@@ -115,7 +115,7 @@ def _read_sensor(source: tables.Source, sensor: str, axes: Dict[str, Tuple[int, 
     cols = [time_cols.pop()] + [axes[a][1] for a in "xyz"]
     table = tables.read_table(source, lambda header: cols, ((0, 1), (1, 4)), delimiter=delimiter)
     t, values = table.fields[0][:, 0], table.fields[1] * np.array([axes[a][2] for a in "xyz"])
-    problem = timebase.quantisation_problem(t) or timebase.time_unit_problem(t)
+    problem = timebase.time_problem(t)
     if problem:
         raise RecordingError(f"{source.name}: column Time (s): {problem}")
     keep = np.isfinite(t) & np.isfinite(values).all(axis=1)  # NaN pads a shorter column in a shared set

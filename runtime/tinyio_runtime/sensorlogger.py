@@ -9,6 +9,8 @@ ORIENTATION.md; read 2025), and what this reader does with it:
   ``GyroscopeUncalibrated.csv``, ``Metadata.csv``, ... Columns ``time,seconds_elapsed,z,y,x`` for the
   three-axis sensors and ``time,seconds_elapsed,qz,qy,qx,qw,roll,pitch,yaw`` for the orientation (read by
   name, in any order).
+* **Rows**: a row with a wrong field count is skipped, one with a non-numeric or non-finite value dropped
+  (there is nothing to interpolate from); both are counted in :attr:`Recording.malformed_rows`.
 * **Clock**: ``time`` is Unix time in **nanoseconds** (UTC), the same clock in every file;
   ``seconds_elapsed`` is seconds since the recording's start (it can be negative: buffered samples). The
   reader uses ``time`` (-> seconds since the epoch), ``seconds_elapsed`` when a file has no ``time``.
@@ -117,11 +119,13 @@ def _read_stream(source: tables.Source, columns: Tuple[str, ...]) -> _Stream:
     t, values = table.fields[0][:, 0], table.fields[1]
     if clock[0] == "time":
         t = t * 1e-9  # nanoseconds since the epoch
-    problem = timebase.quantisation_problem(t) or timebase.time_unit_problem(t)
+    problem = timebase.time_problem(t)
     if problem:
         raise RecordingError(f"{source.name}: column {clock[0]}: {problem}")
-    t, values, duplicates = sorted_unique(t, values)
-    return _Stream(source.basename, t, values, table.malformed, duplicates,
+    finite = np.isfinite(values).all(axis=1)  # a non-numeric field: nothing to interpolate from
+    malformed = table.malformed + int(np.count_nonzero(~finite))
+    t, values, duplicates = sorted_unique(t[finite], values[finite])
+    return _Stream(source.basename, t, values, malformed, duplicates,
                    "time (ns since the epoch)" if clock[0] == "time" else "seconds_elapsed (s since the start)")
 
 

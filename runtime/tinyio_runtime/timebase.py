@@ -12,6 +12,7 @@ Only numpy.
 
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import numpy as np
@@ -25,6 +26,7 @@ _SMALLER_UNITS = (("milliseconds", 1e-3), ("microseconds", 1e-6), ("nanoseconds"
 TIME_UNITS = (("seconds", 1.0),) + _SMALLER_UNITS
 # more repeated time stamps than this fraction of the samples: the times were written with too few digits
 QUANTISED_REPEAT_FRACTION = 0.2
+CHECK_CHUNK = 1 << 16  # samples a check works on at a time (bounded temporaries)
 
 
 def median_step(t) -> float:
@@ -118,15 +120,31 @@ def quantised_message(samples: int, repeats: int, quantum: float, unit: str = "s
             f"before them ({samples - repeats} distinct times); write the times with more digits")
 
 
-def quantisation_problem(t) -> Optional[str]:
+def quantisation_problem(t, chunk: int = CHECK_CHUNK) -> Optional[str]:
     """None unless the finite time stamps ``t`` (seconds, in recording order) look quantised: more than
     :data:`QUANTISED_REPEAT_FRACTION` of them equal the one before. Then why, naming the quantum (the
-    smallest step between distinct times) and the counts (:func:`quantised_message`)."""
+    smallest step between distinct times) and the counts (:func:`quantised_message`). Works ``chunk``
+    samples at a time, so its temporaries stay small whatever the length."""
     t = np.asarray(t, dtype=np.float64).reshape(-1)
-    t = t[np.isfinite(t)]
-    if t.shape[0] < 3:
-        return None
-    steps = np.diff(t)
-    repeats = int(np.count_nonzero(steps == 0))
-    positive = steps[steps > 0]
-    return quantised_message(int(t.shape[0]), repeats, float(positive.min()) if positive.size else 0.0)
+    samples, repeats, quantum, last = 0, 0, math.inf, None
+    for start in range(0, t.shape[0], chunk):
+        c = t[start:start + chunk]
+        c = c[np.isfinite(c)]
+        if not c.size:
+            continue
+        samples += c.shape[0]
+        steps = np.diff(c, prepend=last) if last is not None else np.diff(c)
+        repeats += int(np.count_nonzero(steps == 0))
+        positive = steps[steps > 0]
+        if positive.size:
+            quantum = min(quantum, float(positive.min()))
+        last = c[-1]
+    return quantised_message(samples, repeats, quantum if math.isfinite(quantum) else 0.0)
+
+
+def time_problem(t) -> Optional[str]:
+    """The one check every reader makes of time stamps in seconds: quantised (:func:`quantisation_problem`),
+    or not seconds (:func:`time_unit_problem`, judged on the first :data:`CHECK_CHUNK` samples: the unit is
+    a matter of orders of magnitude). None when they are fine."""
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    return quantisation_problem(t) or time_unit_problem(t[:CHECK_CHUNK])
