@@ -88,8 +88,10 @@ def _parser() -> argparse.ArgumentParser:
         description="Dead-reckon an IMU recording with an exported TinyIO ONNX model (streaming, ONNX Runtime).")
     p.add_argument("model", help="exported TinyIO .onnx model")
     p.add_argument("--input", "-i", required=True,
-                   help="RoNIN sequence folder / data.hdf5, an Android sensor log (.txt/.txt.gz, Indoor Location "
-                        "Competition format), or CSV t,gx,gy,gz,ax,ay,az,qw,qx,qy,qz[,gt_x,gt_y]")
+                   help="told by its content: RoNIN sequence folder / data.hdf5, an Android sensor log (.txt/.txt.gz, "
+                        "Indoor Location Competition format), a Sensor Logger export (.zip or folder, iOS or Android), "
+                        "a phyphox export (.zip, folder or CSV), or CSV / .csv.gz "
+                        "t,gx,gy,gz,ax,ay,az[,qw,qx,qy,qz][,gt_x,gt_y] (iOS g units and sign recognised)")
     p.add_argument("--out", "-o", required=True, help="output trajectory CSV (t,x,y)")
     p.add_argument("--plot", help="also draw the trajectory (over ground truth) to this image (matplotlib)")
     p.add_argument("--step", type=int, help="inference step in samples (default: model metadata)")
