@@ -111,7 +111,10 @@ def baseline_comparison(t_est, pos, rec: Recording, *, step_length_model: str = 
     step counter's steps, distance, length model and definition."""
     if not rec.has_gt or rec.game_rv is None:
         return None, None
-    steps = pdr.recording_pdr(rec, step_length_model=step_length_model)
+    try:
+        steps = pdr.recording_pdr(rec, step_length_model=step_length_model)
+    except ValueError:  # fewer than two finite time stamps: nothing to count, the model's metrics stand alone
+        return None, None
     origin = metrics.interpolate_positions(rec.gt_t, rec.gt_xy, steps.t[:1])[0]
     steps.xy = steps.xy + origin
     comparison = metrics.compare_trajectories({MODEL_NAME: (t_est, pos), PDR_NAME: (steps.t, steps.xy)},
