@@ -48,9 +48,6 @@ CSV_IMU_COLUMNS = CSV_COLUMNS[:7]
 CSV_QUAT_COLUMNS = CSV_COLUMNS[7:]
 CSV_GT_COLUMNS = ("gt_x", "gt_y")
 CSV_BLOCK_ROWS = 65536  # rows parsed at a time: a few MB of text whatever the file's length
-FORMATS_HELP = ("a RoNIN sequence folder or data.hdf5; an Android sensor log (.txt/.txt.gz); a Sensor Logger "
-                "export (.zip or folder, iOS or Android); a phyphox export (.zip, folder or CSV); or a CSV "
-                "(or .csv.gz) t,gx,gy,gz,ax,ay,az[,qw,qx,qy,qz][,gt_x,gt_y]")
 
 
 def read_recording(path, orientation: str = "auto") -> Recording:
@@ -73,16 +70,20 @@ def read_raw_recording(path) -> Recording:
         if (p / ronin.DATA_FILE).exists() or (p / ronin.INFO_FILE).exists():
             return read_ronin_recording(p)
         files = tables.FileSet.of(p)
-        return _read_export(p, files) or read_ronin_recording(p)
+        rec = _read_export(p, files)
+        if rec is None:
+            raise RecordingError(f"{p}: a folder that is no recording: no RoNIN {ronin.DATA_FILE}, no Sensor Logger "
+                                 f"CSVs (time,seconds_elapsed columns), no phyphox CSVs ('Time (s)' columns) "
+                                 f"(it holds {_listing(files)})")
+        return rec
     if p.suffix.lower() in (".hdf5", ".h5") or p.name == "info.json":
         return read_ronin_recording(p)
     if tables.is_zip(p):
         files = tables.FileSet.of(p)
         rec = _read_export(p, files)
         if rec is None:
-            names = ", ".join(list(files.files)[:8]) + (", ..." if len(files.files) > 8 else "")
             raise RecordingError(f"{p}: a zip archive that is neither a Sensor Logger nor a phyphox export "
-                                 f"(it holds {names or 'no files'})")
+                                 f"(it holds {_listing(files)})")
         return rec
     if android.sniff_android_log(p):
         return android.read_android_log(p)
@@ -105,6 +106,11 @@ def _read_export(path: Path, files: tables.FileSet) -> Optional[Recording]:
     if phyphox.is_phyphox(files):
         return phyphox.read_phyphox(path, files)
     return None
+
+
+def _listing(files: tables.FileSet, most: int = 8) -> str:
+    names = list(files.files)
+    return (", ".join(names[:most]) + (f", ... ({len(names)} files)" if len(names) > most else "")) or "no files"
 
 
 def _first_line(path: Path) -> str:

@@ -44,6 +44,7 @@ from .recording import Recording, RecordingError
 from .resample import onto_timeline, sorted_unique, within_spans
 
 SENSOR_GAP_S = 0.5
+SNIFF_FILES = 64  # CSV headers looked at to recognise an export (a folder of many CSVs is not read through)
 ACCEL, LINEAR, GRAVITY, GYRO = "accelerometer", "linear acceleration", "gravity", "gyroscope"
 # a set's file name that names its sensor (a Gravity set's columns are called "Acceleration x")
 FILE_SENSORS = {"accelerometer": ACCEL, "acceleration": ACCEL, "linear acceleration": LINEAR,
@@ -72,7 +73,7 @@ def is_phyphox(files: tables.FileSet) -> bool:
     """Do ``files`` hold a phyphox export: a CSV whose first column is ``Time (s)``, or ``meta/device.csv``?"""
     if any(rel.lower().endswith("meta/device.csv") for rel in files.files):
         return True
-    for source in _data_files(files):
+    for source in _data_files(files)[:SNIFF_FILES]:
         names, _ = _header(source)
         if names and _TIME.match(names[0]):
             return True

@@ -80,7 +80,7 @@ def test_recognised_by_content_not_by_name(tmp_path):
     assert read_raw_recording(write_phyphox(tmp_path / "ph.bin")).kind == "phyphox"
 
 
-def test_zip_of_something_else_is_one_line(tmp_path):
+def test_zip_or_folder_of_something_else_is_one_line(tmp_path):
     import zipfile
 
     with zipfile.ZipFile(tmp_path / "other.zip", "w") as z:
@@ -92,6 +92,10 @@ def test_zip_of_something_else_is_one_line(tmp_path):
     with pytest.raises(RecordingError) as exc:
         read_raw_recording(tmp_path / "cut.zip")
     assert "\n" not in str(exc.value)
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "list.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(RecordingError, match="a folder that is no recording: no RoNIN data.hdf5.*holds list.csv"):
+        read_raw_recording(tmp_path / "notes")
 
 
 @pytest.mark.parametrize("phone, rate", [("nexus5", 199.0), ("iphone5", 100.7)])
