@@ -246,8 +246,9 @@ def test_verify_checks_the_packages_and_names_parity_as_not_run(exported, capsys
     assert report.passed, report.failures()
     for name in ("coreml", "coreml-fp16"):
         art = next(a for a in report.artifacts if a.name == name)
-        assert [c.name for c in art.checks] == ["file", "contents", "tensors", "trajectories"]
+        assert [c.name for c in art.checks] == ["file", "contents", "structure", "tensors", "batches", "trajectories"]
         assert art.check("file").status == "passed"
+        assert art.check("structure").status == "passed", art.check("structure").message  # MIL vs a fresh conversion
         contents = art.check("contents")
         assert contents.status == "passed", contents.message
         assert "weight tensors as the checkpoint's deploy model's" in contents.message
@@ -255,21 +256,21 @@ def test_verify_checks_the_packages_and_names_parity_as_not_run(exported, capsys
         if ON_MAC:  # pragma: no cover
             assert art.check("tensors").status == art.check("trajectories").status == "passed"
             continue
-        for check in ("tensors", "trajectories"):
+        for check in ("tensors", "batches", "trajectories"):
             assert art.check(check).status == "skipped" and art.check(check).message == NOT_RUN
             assert f"{name} {check}: {NOT_RUN}" in report.not_run()
-        assert art.not_run == ["tensors", "trajectories"]
+        assert art.not_run == ["tensors", "batches", "trajectories"]
     if ON_MAC:  # pragma: no cover
         return
     code = main(["verify", str(ckpt), str(out), "--require", "onnx", "--windows", "32", "--seconds", "30"])
     text = capsys.readouterr().out
     assert code == 0, text
-    assert "NOT RUN (4 checks, not counted as passed):" in text
+    assert "NOT RUN (6 checks, not counted as passed):" in text
     assert f"  - coreml trajectories: {NOT_RUN}" in text and f"  - coreml-fp16 tensors: {NOT_RUN}" in text
-    assert "PASSED: every check that ran; 4 not run (listed above)" in text
+    assert "PASSED: every check that ran; 6 not run (listed above)" in text
     assert "PASSED: every check (" not in text
     coreml_row = next(line for line in text.splitlines() if line.startswith("coreml "))
-    assert coreml_row.rstrip().endswith("pass; not run: tensors, trajectories")
+    assert coreml_row.rstrip().endswith("pass; not run: tensors, batches, trajectories")
 
 
 @needs_coremltools

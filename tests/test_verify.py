@@ -112,11 +112,12 @@ def test_clean_export_passes_every_check(exported, heldout):
     assert names <= set(checked)
     for name in names:
         art = checked[name]
-        assert [c.name for c in art.checks] == ["file", "contents", "tensors", "trajectories"]
+        assert [c.name for c in art.checks] == ["file", "contents", "structure", "tensors", "batches", "trajectories"]
         # a .pte's contents are not read (docs/ci.md): that check is skipped, named, never passed
         uninspected = {"contents"} if art.runtime == "executorch" else set()
         # a Core ML package is not run off macOS: its parity checks are skipped and named, never passed
-        not_here = {"tensors", "trajectories"} if art.runtime == "coreml" and sys.platform != "darwin" else set()
+        not_here = ({"tensors", "batches", "trajectories"} if art.runtime == "coreml" and sys.platform != "darwin"
+                    else set())
         assert all(c.status == "passed" for c in art.checks if c.name not in uninspected | not_here), \
             (name, [c.message for c in art.checks])
         assert all(art.check(c).status == "skipped" and "not inspected" in art.check(c).message for c in uninspected)
@@ -150,7 +151,7 @@ def test_cli_outputs_table_json_junit_markdown(exported, tmp_path, capsys):
         if a["runtime"] == "executorch":
             verdict = "pass; not run: contents"
         elif a["runtime"] == "coreml" and sys.platform != "darwin":
-            verdict = "pass; not run: tensors, trajectories"
+            verdict = "pass; not run: tensors, batches, trajectories"
         rows = [line.rstrip() for line in text.splitlines() if line.startswith(a["name"] + " ")]
         assert any(row.endswith(verdict) for row in rows), text
     assert "ΔATE" in text and "budget of the deploy model" in text and "PASSED" in text

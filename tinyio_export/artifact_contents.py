@@ -4,8 +4,13 @@
 put in the wrong slot fails even when the manifest was edited to match it: the fp16 file as
 `tinyio.int8.onnx`, the batch-1 mobile file as `tinyio.onnx`, an fp32 model in the int8 slot.
 
-* ONNX (`.onnx`): precision from the graph (QuantizeLinear/DequantizeLinear/QLinear* or int8 initializers:
-  int8; float16 initializers or values: fp16; else fp32), the input's dims (a named batch dim is dynamic),
+* precision is what the file computes with: the types of the weights its weight-bearing ops read (conv,
+  matmul, gemm, fully-connected: through a DequantizeLinear or a Cast to the stored tensor); int8 when some of
+  them compute in int8 (the searches keep a few layers in float), else fp16 when some compute in fp16, else
+  fp32 (`weight_types`: elements per type). A tensor no such op reads does not count: an unused int8 tensor
+  beside fp32 weights is an fp32 file. How many layers may stay in float is the structure check's
+  (`verify.recompute`: the file must be what the search makes);
+* ONNX (`.onnx`): precision as above, the input's dims (a named batch dim is dynamic),
   the rank of every Conv's weight (through DequantizeLinear in QDQ graphs), `tinyio.*` metadata_props;
 * ORT format (`.ort`): the input's dims and type and the metadata, from an ONNX Runtime session;
 * TorchScript / lite (`.pt`, `.ptl`, zip archives): the `tinyio.json` extra file and the storage types the
@@ -14,8 +19,8 @@ put in the wrong slot fails even when the manifest was edited to match it: the f
   type, the input's and output's names, shapes and types, precision (float16 conv/linear weights: fp16), the
   conv ranks, the op types, the `tinyio.*` user-defined metadata; given the checkpoint's deploy weights, the
   package's conv/linear tensors against them;
-* LiteRT (`.tflite`): the input tensor's dims and type, the constant tensors' types and the metadata, from the
-  flatbuffer (ai_edge_litert's schema; not read, and reported so, without the `litert` extra): int8 weights: int8;
+* LiteRT (`.tflite`): the input tensor's dims and type, the weight ops' weight types and the metadata, from the
+  flatbuffer (ai_edge_litert's schema; not read, and reported so, without the `litert` extra);
 * ExecuTorch (`.pte`): not read (reported as such).
 """
 from __future__ import annotations
@@ -31,6 +36,50 @@ from .util.runs import ort_session
 
 _QUANT_OPS = {"QuantizeLinear", "DequantizeLinear", "DynamicQuantizeLinear"}
 _INT8_TYPES = ("INT8", "UINT8")
+# ONNX ops that read weights, and the input that holds them
+WEIGHT_INPUT = {"Conv": 1, "ConvTranspose": 1, "ConvInteger": 1, "QLinearConv": 3, "MatMul": 1, "MatMulInteger": 1,
+                 "QLinearMatMul": 3, "Gemm": 1}
+# LiteRT ops that read weights (input 1): also the ops dynamic-range int8 quantizes (`quantize.tflite`)
+TFLITE_WEIGHT_OPS = ("CONV_2D", "DEPTHWISE_CONV_2D", "FULLY_CONNECTED", "TRANSPOSE_CONV", "BATCH_MATMUL")
+_PRECISION_OF_TYPE = {"INT8": "int8", "UINT8": "int8", "FLOAT16": "fp16", "BFLOAT16": "fp16", "FLOAT": "fp32",
+                      "FLOAT32": "fp32", "DOUBLE": "fp32", "FLOAT64": "fp32"}
+
+
+def precision_by_weights(elements: dict[str, int]) -> str:
+    """The precision of a file from the stored types of the weights its weight-bearing ops read: int8 when some
+    are int8, else fp16 when some are fp16, else fp32 (module docstring)."""
+    present = {_PRECISION_OF_TYPE.get(kind, kind.lower()) for kind, count in elements.items() if count}
+    return next((p for p in ("int8", "fp16") if p in present), "fp32")
+
+
+def onnx_weight_elements(graph: Any) -> dict[str, int]:
+    """Elements of the weights each weight-bearing op reads, by the type they are stored in (through a
+    DequantizeLinear or a Cast to the initializer)."""
+    from onnx import TensorProto
+
+    inits = {i.name: i for i in graph.initializer}
+    producer = {out: node for node in graph.node for out in node.output}
+    counts: dict[str, int] = {}
+    for node in graph.node:
+        index = WEIGHT_INPUT.get(node.op_type)
+        if index is None or len(node.input) <= index:
+            continue
+        name, hops = node.input[index], 0
+        while name not in inits and name in producer and hops < 4:  # DequantizeLinear(w_q) or Cast(w) of a constant
+            source = producer[name]
+            if source.op_type not in ("DequantizeLinear", "Cast", "Identity", "Reshape", "Transpose"):
+                break
+            name, hops = source.input[0], hops + 1
+        if name in inits:
+            tensor = inits[name]
+            kind = TensorProto.DataType.Name(tensor.data_type)
+            size = 1
+            for dim in tensor.dims:
+                size *= int(dim)
+            counts[kind] = counts.get(kind, 0) + size
+    return counts
+
+
 # what each slot's file must be, beyond precision and batch (the manifest's table): graph forms in docs/export.md
 SLOT_CONV_DIMS = {"mobile": {2}, "fp16": {1}, "int8": {2}, "coreml": {2}, "coreml-fp16": {2}}
 
@@ -67,15 +116,9 @@ def _onnx_contents(path: Path) -> dict[str, Any]:
     graph = model.graph
     init_types = {TensorProto.DataType.Name(i.data_type) for i in graph.initializer}
     value_types = {TensorProto.DataType.Name(v.type.tensor_type.elem_type) for v in graph.value_info}
-    ops = {n.op_type for n in graph.node}
-    casts_to_half = any(n.op_type == "Cast" and any(a.name == "to" and a.i == TensorProto.FLOAT16 for a in n.attribute)
-                        for n in graph.node)
-    if ops & _QUANT_OPS or any(op.startswith("QLinear") for op in ops) or init_types & set(_INT8_TYPES):
-        precision = "int8"
-    elif "FLOAT16" in init_types or "FLOAT16" in value_types or casts_to_half:
-        precision = "fp16"
-    else:
-        precision = "fp32"
+    weight_types = onnx_weight_elements(graph)
+    precision = precision_by_weights(weight_types)
+    unused_low = sorted((init_types | value_types) & {"INT8", "UINT8", "FLOAT16"} - set(weight_types))
     inits = {i.name: len(i.dims) for i in graph.initializer}
     dq_source = {n.output[0]: n.input[0] for n in graph.node if n.op_type == "DequantizeLinear"}
     conv_dims = set()
@@ -88,7 +131,8 @@ def _onnx_contents(path: Path) -> dict[str, Any]:
     inp = graph.input[0]
     dims = _dims(inp.type.tensor_type.shape.dim)
     input_type = TensorProto.DataType.Name(inp.type.tensor_type.elem_type)
-    return {"read": True, "precision": precision, "input_type": input_type, **_shape_facts(dims),
+    return {"read": True, "precision": precision, "weight_types": weight_types,
+            "types_no_weight_op_reads": unused_low, "input_type": input_type, **_shape_facts(dims),
             "conv_dims": sorted(conv_dims), "ops": len(graph.node),
             "metadata": {p.key: p.value for p in model.metadata_props if p.key.startswith("tinyio.")}}
 
@@ -113,7 +157,12 @@ def _ort_contents(path: Path) -> dict[str, Any]:
 
 def _mlpackage_contents(path: Path, config: Any, weights: Mapping[str, Any] | None) -> dict[str, Any]:
     facts = mlpackage.read_package(path)
-    precision = mlpackage.precision_of(facts)
+    weight_types: dict[str, int] = {}
+    for array in facts["weights"].values():
+        kind = {"float16": "FLOAT16", "float32": "FLOAT", "int8": "INT8", "uint8": "UINT8"}.get(str(array.dtype),
+                                                                                             str(array.dtype))
+        weight_types[kind] = weight_types.get(kind, 0) + int(array.size)
+    precision = precision_by_weights(weight_types)
     inp = facts["inputs"][0] if facts["inputs"] else {}
     problems = []
     if config is not None:
@@ -126,7 +175,7 @@ def _mlpackage_contents(path: Path, config: Any, weights: Mapping[str, Any] | No
         problems += mlpackage.weight_problems(comparison)
         comparison = {k: (v[:5] if isinstance(v, list) else v) for k, v in comparison.items()}
     meta = {k: v for k, v in facts["metadata"]["user_defined"].items() if k.startswith("tinyio.")}
-    return {"read": True, "precision": precision, "model_type": facts["model_type"],
+    return {"read": True, "precision": precision, "weight_types": weight_types, "model_type": facts["model_type"],
             "input_type": inp.get("type"), **_shape_facts(list(inp.get("shape") or [])),
             "outputs": facts["outputs"], "conv_dims": facts["conv_dims"], "ops": facts["ops"],
             "weights": comparison if comparison is not None else "not compared (no model given)",
@@ -169,15 +218,26 @@ def _tflite_contents(path: Path) -> dict[str, Any]:
     def constant(buffer: Any) -> bool:  # inline data, or (files over 2 GB) data after the flatbuffer
         return (buffer.data is not None and len(buffer.data) > 0) or (getattr(buffer, "size", 0) or 0) > 0
 
-    # a constant tensor has a non-empty buffer: the weights, whose type is the file's precision
-    weights = {type_names.get(t.type, str(t.type)) for t in graph.tensors
-               if t.buffer and constant(model.buffers[t.buffer])}
-    precision = "int8" if weights & set(_INT8_TYPES) else "fp16" if "FLOAT16" in weights else "fp32"
+    op_names = {v: k for k, v in vars(schema.BuiltinOperator).items() if not k.startswith("_")}
+    weights: dict[str, int] = {}  # elements of the weights the weight ops read, by stored type
+    for op in graph.operators:
+        code = model.operatorCodes[op.opcodeIndex]
+        if op_names.get(max(code.builtinCode, code.deprecatedBuiltinCode)) not in TFLITE_WEIGHT_OPS or \
+                len(op.inputs) < 2:
+            continue
+        tensor = graph.tensors[op.inputs[1]]
+        if tensor.buffer and constant(model.buffers[tensor.buffer]):
+            kind = type_names.get(tensor.type, str(tensor.type))
+            size = 1
+            for dim in (tensor.shape if tensor.shape is not None else []):
+                size *= int(dim)
+            weights[kind] = weights.get(kind, 0) + size
+    precision = precision_by_weights(weights)
     inp = graph.tensors[graph.inputs[0]]
     dims = [int(d) if d > 0 else "dynamic" for d in (inp.shapeSignature if inp.shapeSignature is not None
                                                      else inp.shape)]
     return {"read": True, "precision": precision, "input_type": type_names.get(inp.type, str(inp.type)),
-            "weight_types": sorted(weights), **_shape_facts(dims), "ops": len(graph.operators),
+            "weight_types": weights, **_shape_facts(dims), "ops": len(graph.operators),
             "metadata": {m.name.decode(): bytes(model.buffers[m.buffer].data).decode("utf-8", "replace")
                          for m in (model.metadata or []) if m.name.decode().startswith("tinyio.")}}
 

@@ -18,6 +18,7 @@ from ..util.runners import load_runner
 from ..util.runs import run_torch
 from ..verify_rules import FIXED
 from ..writes import is_write_error
+from . import fresh
 from .errors import CheckFailed, ExportInputError
 from .formats import FORMATS, artifact_path, operator_config_path, slot
 from .inputs import heldout_folder, load_sequences_for
@@ -71,6 +72,10 @@ class ExportContext:
         """A progress line under the current format's step."""
         if self.progress:
             console.info(f"    {message}")
+
+    def keep(self, key: str, path: Path) -> None:
+        """Keep a private copy of `path` (an artifact, or a graph one is made from) for verify (`export.fresh`)."""
+        fresh.remember(self.ckpt.sha256, key, path)
 
     def built(self, name: str) -> Path:
         """The staged file of artifact `name` that another format is made from; raises when its export failed."""
@@ -175,6 +180,7 @@ class ExportContext:
                 result = FORMATS[name].write(self, opts)
                 note["detail"] = result.pop("_detail", None)
             self.manifest["artifacts"].append(self._entry(name, seconds=note["seconds"], **result))
+            self.keep(name, self.path(name))  # what this checkpoint exports to, for a verify in this process
         except ToolMissing as exc:
             self.manifest["skipped"].append({"name": name, "reason": str(exc), "requested_explicitly": self.explicit})
             if self.progress:

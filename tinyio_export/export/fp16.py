@@ -10,6 +10,8 @@ from .errors import CheckFailed
 from .onnx import export_onnx
 from .step import ExportOptions, FormatContext
 
+FP16_SOURCE_KEY = "source:cpu-conv1d"  # `export.fresh`: the graph fp16 converts
+
 
 def write_fp16(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `fp16` format, searched on the reference, calibration and held-out windows and the edge cases."""
@@ -17,6 +19,7 @@ def write_fp16(ctx: FormatContext, opts: ExportOptions) -> dict:
     source = ctx.work / "fp16_source.onnx"
     source_report = export_onnx(ctx.deploy, source, ctx.meta["fp32"], ctx.ref_x[:8], ctx.work,
                                 graph_form=ctx.source("fp16"))
+    ctx.keep(FP16_SOURCE_KEY, source)  # the float graph verify converts again with the file's float32 layers
     windows, edge = ctx.search_windows(opts)
     tolerance = FIXED["fp16"]["max_abs"]
     report = search_fp16(source, ctx.path("fp16"), ctx.meta["fp16"], windows=windows,

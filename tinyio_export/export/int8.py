@@ -14,6 +14,7 @@ from .manifest import max_diffs
 from .onnx import export_onnx
 from .step import ExportOptions, FormatContext
 
+INT8_SOURCE_KEY = "source:cpu-int8-pre"  # `export.fresh`: the pre-processed float graph int8 quantizes
 INT8_TOLERANCE_FACTOR = 1.5  # int8's max_abs tolerance = this x the max abs diff measured at export
 # int8's median / p90 bounds: this x the file's own figures at export. Quantiles of a few hundred windows move
 # with the choice of windows (the demo's p90: 0.0327 m/s on the export's 1024 windows, 0.0385 on verify's 256);
@@ -47,6 +48,7 @@ def write_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
                            tolerance_pct=INT8_ATE_CHANGE_PCT, reference_path=src, log=ctx.say)
     report["source_graph_form"] = source_report["graph_form"]
     report["calibration_data"] = str(opts.calib_path) if opts.calib_path else None
+    ctx.keep(INT8_SOURCE_KEY, ctx.work / "int8" / "pre.onnx")  # the float graph verify reads the int8 file against
     if not report["criterion"]["met"]:
         raise CheckFailed(f"int8: ATE {report['int8_ate']:.4f} m is {report['ate_change_pct']:+.2f} % from the "
                           f"float model's {report['float_ate']:.4f} m (limit +{INT8_ATE_CHANGE_PCT:g} %) even with "

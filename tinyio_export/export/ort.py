@@ -60,11 +60,15 @@ def export_ort(onnx_path: Path, ort_path: Path, config_path: Path, *, target_pla
     }
 
 
+OPERATOR_CONFIG_KEY = "operator_config"  # `export.fresh`: the config the converter wrote beside the .ort
+
+
 def write_ort(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `ort` format, converted from the onnx file, with its operator config beside it."""
     src = ctx.built("onnx")
     config = ctx.operator_config_path()
     report = export_ort(src, ctx.path("ort"), config)
+    ctx.keep(OPERATOR_CONFIG_KEY, config)  # what verify compares the folder's operator config with
     check, tol = ctx.fixed_check("ort")
     return {"check": check, "tolerance": tol, "opset": OPSET, "required_operators_config": config.name,
             "ort_conversion": report, "_detail": f"max diff {check['max_abs_diff']:.2g}"}

@@ -13,10 +13,10 @@ import io
 import re
 from collections.abc import Sequence
 
+from ..artifact_contents import TFLITE_WEIGHT_OPS
 from .fp16 import layer_of
 
-# the ops whose weights dynamic-range quantization stores as int8
-WEIGHT_OPS = ("CONV_2D", "DEPTHWISE_CONV_2D", "FULLY_CONNECTED", "TRANSPOSE_CONV", "BATCH_MATMUL")
+WEIGHT_OPS = TFLITE_WEIGHT_OPS  # the ops whose weights dynamic-range quantization stores as int8
 
 
 def _module_path(tensor_name: str) -> list[str]:

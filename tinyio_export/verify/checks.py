@@ -19,6 +19,7 @@ from ..util.errors import change_pct, first_line
 from ..util.files import artifact_exists, artifact_sha256, artifact_size
 from ..util.runs import run_torch
 from ..verify_rules import effective_bounds, int8_error_figures, typical_speed
+from .compare import metadata_problems
 from .results import BudgetResult, Check
 
 # The bounds by precision are the project's (verify_rules); a manifest can only tighten them.
@@ -244,13 +245,15 @@ def budget_check(ckpt: Any, budget: Any) -> BudgetResult:
 
 
 def contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any],
-                   weights: Callable[[], Mapping[str, Any]] | None = None) -> Check:
+                   weights: Callable[[], Mapping[str, Any]] | None = None,
+                   expected_metadata: Mapping[str, str] | None = None) -> Check:
     """Precision, input shape and graph form read from the file, against its manifest entry and its slot.
 
     The slot is the exporter's for the manifest's architecture (`source_checkpoint.arch`, else the
     checkpoint's), file name included: `rresnet.*` in a TinyIO manifest, or `tinyio.*` in an R-ResNet one, fails.
     A Core ML package is also held to the I/O contract and its weights to `weights()` (the checkpoint's deploy
-    model's, `util.mlpackage.reference_weights`), what Linux can check of it.
+    model's, `util.mlpackage.reference_weights`), what Linux can check of it. `expected_metadata`: the `tinyio.*`
+    keys the exporter writes for this checkpoint and the slot's precision; the file's must be exactly these.
     """
 
     path = directory / entry["path"]
@@ -264,6 +267,8 @@ def contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manif
     except Exception as exc:  # not the format it claims to be
         return Check("contents", "failed", f"cannot read {path.name} as {entry['format']}: {first_line(exc)}")
     problems += identity_problems(entry, slot, facts, config, manifest["source_checkpoint"].get("sha256"))
+    if expected_metadata is not None and facts.get("read") and "metadata" in facts:
+        problems += metadata_problems(facts["metadata"], expected_metadata, "its tinyio.* metadata")
     details = {k: v for k, v in facts.items() if k != "metadata"}
     if problems:
         return Check("contents", "failed", f"{path.name}: " + "; ".join(problems), details)
@@ -307,3 +312,60 @@ def guarded(name: str, fn: Callable[[], Check]) -> Check:
         return fn()
     except Exception as exc:  # the runtime raised on our inputs: that is a failed check, not a crash
         return Check(name, "failed", f"runtime error: {first_line(exc)}")
+
+
+def batch_check(entry: Mapping[str, Any], runner: Callable, x: np.ndarray, kinds: Sequence[str], ref: np.ndarray,
+                batches: Sequence[int], speed: float) -> Check:
+    """The file on inputs drawn for this run (`kinds`: 'real', 'still' or 'edge' per window), fed at each of
+    `batches` windows per call (a phone streams at 1; the reckoner batches up to its chunk), against the
+    checkpoint's model (`ref`): the precision's bounds at every batch size.
+
+    fp32 / fp16: max |dv| <= tol on real and still windows, tol * (1 + |v_ref|) on edge cases. int8 (as the tensor
+    check): median, p90 and max of the per-window error on real windows; on still-phone windows their median
+    within the p90 bound and each within the max; edge cases only finite. Any non-finite output fails."""
+    bounds, notes = _bounds(entry, speed)
+    kinds = np.asarray(kinds)
+    real, still, edge = kinds == "real", kinds == "still", kinds == "edge"
+    problems, per_batch = [], {}
+    for batch in batches:
+        y = np.concatenate([np.asarray(runner(x[i:i + batch]), np.float64).reshape(-1, 2)
+                            for i in range(0, len(x), batch)]) if len(x) else np.zeros((0, 2))
+        if y.shape != ref.shape:
+            problems.append(f"batch {batch}: output shape {list(y.shape)}, expected {list(ref.shape)}")
+            continue
+        err = np.abs(y - ref)
+        err[~np.isfinite(y)] = np.inf
+        per_window = err.max(axis=1)
+        figures = {"max_abs_real": float(per_window[real].max(initial=0.0)),
+                   "max_abs_still": float(per_window[still].max(initial=0.0)),
+                   "max_scaled_edge": float((err[edge] / (1 + np.abs(ref[edge]))).max(initial=0.0))}
+        found = []
+        if not np.isfinite(y).all():
+            found.append(f"non-finite output on {int((~np.isfinite(y)).any(axis=1).sum())} window(s)")
+        elif entry["precision"] == "int8":
+            got = int8_error_figures(y[real], ref[real])
+            still_median = float(np.median(per_window[still])) if still.any() else 0.0
+            figures.update(got, still_median=still_median)
+            found += [f"{label} {got[key]:.3g} > {bounds[key]:.3g}" for key, label in
+                      (("p50_abs", "median |dv|"), ("p90_abs", "p90 |dv|"), ("max_abs", "max |dv|"))
+                      if got[key] > bounds[key]]
+            if still_median > bounds["p90_abs"] or figures["max_abs_still"] > bounds["max_abs"]:
+                found.append(f"still-phone windows off by {still_median:.3g} m/s (median), "
+                             f"{figures['max_abs_still']:.3g} (max)")
+        else:
+            tol = bounds["max_abs"]
+            for key, label in (("max_abs_real", "real"), ("max_abs_still", "still-phone")):
+                if figures[key] > tol:
+                    found.append(f"max |dv| {figures[key]:.3g} m/s on {label} windows > {tol:g}")
+            if figures["max_scaled_edge"] > tol:
+                found.append(f"edge cases {figures['max_scaled_edge']:.3g} scaled > {tol:g}")
+        per_batch[str(batch)] = figures
+        if found:
+            problems.append(f"batch {batch}: " + ", ".join(found))
+    details = {"batches": list(batches), "windows": {k: int((kinds == k).sum()) for k in ("real", "still", "edge")},
+               "bounds": bounds, "per_batch": per_batch, "warnings": notes}
+    if problems:
+        return Check("batches", "failed", "; ".join(problems), details)
+    worst = max((f["max_abs_real"] for f in per_batch.values()), default=0.0)
+    return Check("batches", "passed", f"batches {', '.join(map(str, batches))} on {len(x)} windows drawn for this "
+                                      f"run (real, still phone, edge): max |dv| {worst:.3g} on real windows", details)

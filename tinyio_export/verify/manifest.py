@@ -132,12 +132,25 @@ def required_results(manifest: Mapping[str, Any], require: Sequence[str]) -> lis
                            checks=[Check("export", "failed", message)]) for name, message in out]
 
 
-def folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResult:
+def folder_result(manifest: Mapping[str, Any], directory: Path, expected_files: set[str] | None = None,
+                  derived: list[Check] | None = None) -> ArtifactResult:
     """Every file in the folder is the manifest, an artifact (or inside a package artifact), or one of its hashed
-    `files`; others are named."""
+    `files`; others are named. `expected_files`: what the exporter writes besides the artifacts for this
+    manifest's artifacts (the only paths `files` may list, and each of them must be listed); `derived`: the
+    checks of those files' contents (`recompute`), reported beside."""
 
     known = {MANIFEST_NAME} | {a["path"] for a in manifest["artifacts"]}
     problems, warnings, checked = [], [], []
+    if expected_files is not None:
+        listed = {item["path"] for item in manifest.get("files", []) or []}
+        foreign = sorted(listed - expected_files)
+        unlisted = sorted(expected_files - listed)
+        if foreign:
+            problems.append(f"the manifest's files lists {', '.join(foreign[:4])}, which the exporter does not write"
+                            + (f" (… {len(foreign)} in all)" if len(foreign) > 4 else ""))
+        if unlisted:
+            problems.append(f"the exporter writes {', '.join(unlisted[:4])} for these artifacts, but the manifest's "
+                            "files does not list " + ("it" if len(unlisted) == 1 else f"them ({len(unlisted)})"))
     for item in manifest.get("files", []) or []:
         known.add(item["path"])
         path = directory / item["path"]
@@ -165,4 +178,4 @@ def folder_result(manifest: Mapping[str, Any], directory: Path) -> ArtifactResul
         check = Check("files", "passed", f"{len(known)} file(s) accounted for"
                       + (f"; warning: {warnings[0]}" if warnings else ""), details)
     return ArtifactResult(name="folder", format="-", precision="-", runtime="-", path=".", size_bytes=None,
-                          checks=[check])
+                          checks=[check, *(derived or [])])

@@ -77,7 +77,22 @@ def _header_lines(report: Any) -> list[str]:
         f"max |dv| in m/s vs the float32 reference, 'vs fp64' vs the float64 reference",
         f"trajectories: {inp.get('trajectory_seconds', 0):.0f} s of {len(traj)} sequences, RoNIN reconstruction; "
         "ΔATE = change of the mean ATE vs the reference",
-    ]
+    ] + _fresh_lines(inp)
+
+
+def _fresh_lines(inp: Any) -> list[str]:
+    """What was drawn and exported afresh for this run (the seed reproduces the drawn windows)."""
+    lines = []
+    fresh = inp.get("fresh")
+    if fresh:
+        lines.append(f"batches: {fresh['real_windows']} real windows at random starts + {fresh['still_windows']} "
+                     f"still-phone windows + {fresh['edge_cases']} edge cases drawn for this run (seed "
+                     f"{fresh['seed']}), fed at batch {', '.join(map(str, fresh['batches']))}")
+    afresh = inp.get("exported_afresh")
+    if afresh is not None:
+        lines.append("structure: each artifact against what the checkpoint exports to; exported afresh here: "
+                     + (", ".join(afresh) if afresh else "none (this process had exported them)"))
+    return lines
 
 
 def terminal(report: Any) -> str:
