@@ -254,8 +254,8 @@ class _Outputs:
 class _LogReader:
     """Pass 2: parses the log block by block and writes the accelerometer's timeline as it becomes final."""
 
-    def __init__(self, path: Path, orientation: Optional[str], capacity: int):
-        self.path, self.orientation = path, orientation
+    def __init__(self, path: Path, orientation: Optional[str], capacity: int, merge: bool = True):
+        self.path, self.orientation, self.merge = path, orientation, merge
         self.acc = _Stream(ACCEL, 3)
         self.gyro = _Stream(GYRO, 3)
         self.ori = _Stream(orientation, 4, is_quaternion=True) if orientation else None
@@ -316,6 +316,8 @@ class _LogReader:
             values[kind].extend((vals + [math.nan] * width)[:width])
         self.waypoints.extend(v for pair in zip(times[WAYPOINT], values[WAYPOINT][::2], values[WAYPOINT][1::2])
                               for v in pair)
+        if not self.merge:  # a required stream is missing: only the counts are needed, for the message
+            return
         for stream in [self.acc] + self.others:
             kind = stream.kind
             t = np.array(times[kind], np.float64) / 1000.0
@@ -443,8 +445,9 @@ def read_android_log(path) -> Recording:
         raise RecordingError(f"{p}: no such file" if not p.exists() else f"{p}: not a file")
     _check_text(p)
     counts = count_records(p)
+    merge = counts[ACCEL] >= 2 and counts[GYRO] >= 2
     for orientation in _orientation_candidates(counts):
-        reader = _LogReader(p, orientation, counts[ACCEL])
+        reader = _LogReader(p, orientation, counts[ACCEL], merge)
         reader.read()
         if orientation is None or reader.usable[orientation] >= 2:
             break  # else that stream's lines were all malformed: the next candidate
