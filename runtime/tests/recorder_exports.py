@@ -107,7 +107,7 @@ def _phyphox_csv(t, v, names, delimiter, decimal):
 
 
 def write_phyphox(dest, *, sets=("Accelerometer", "Gyroscope"), seconds=20.0, rate=100.0, as_zip=True,
-                  delimiter=",", decimal=".", pause=None, seed=0, time_csv=True, raw_data=False):
+                  delimiter=",", decimal=".", pause=None, seed=0, time_csv=True, raw_data=False, base_os="Android"):
     """A phyphox export of the walk (Android's convention on both platforms, as phyphox writes it).
     ``sets``: of "Accelerometer", "Gyroscope", "Linear Acceleration", "Gravity". ``pause=(at, length)`` pauses
     the experiment: experiment time runs on, meta/time.csv says when it resumed. ``raw_data`` writes one
@@ -129,7 +129,7 @@ def write_phyphox(dest, *, sets=("Accelerometer", "Gyroscope"), seconds=20.0, ra
             names.append("Absolute acceleration (m/s^2)")
             values = np.column_stack([values, np.linalg.norm(values, axis=1)])
         files[("Raw Data" if raw_data else name) + ".csv"] = _phyphox_csv(t_exp, values, names, delimiter, decimal)
-    files["meta/device.csv"] = '"property","value"\n"deviceModel","Test"\n"deviceBaseOS","Android"\n'
+    files["meta/device.csv"] = f'"property","value"\n"deviceModel","Test"\n"deviceBaseOS","{base_os}"\n'
     if time_csv:
         events = [("START", 0.0, PHYPHOX_SYSTEM_T0)]
         if pause:

@@ -23,6 +23,14 @@ def test_every_csv_dialect_reads_the_same_walk(tmp_path, delimiter, decimal):
     assert "accel_converted" not in rec.meta  # phyphox writes Android's convention on both platforms
 
 
+def test_ios_export_is_in_androids_convention_already(tmp_path):
+    """phyphox converts CoreMotion's g itself (x -9.81): an iPhone's export is read as it is, not flipped."""
+    rec = read_raw_recording(write_phyphox(tmp_path / "ios.zip", base_os="iOS"))
+    assert rec.meta["platform"] == "ios" and "accel_converted" not in rec.meta
+    accel, _, _ = expected(_walk_time(rec))
+    np.testing.assert_allclose(rec.accel, accel, atol=1e-3)
+
+
 def test_folder_export_and_orientation_from_the_filter(tmp_path):
     (tmp_path / "exp").mkdir()
     path = write_phyphox(tmp_path / "exp", as_zip=False)
