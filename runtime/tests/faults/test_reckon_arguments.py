@@ -94,5 +94,7 @@ def test_not_an_onnx_file_is_one_line(tmp_path, csv_input, capsys):
 
 
 def test_unwritable_out_is_one_line(model, csv_input, tmp_path, capsys):
-    code, err = reckon([model, "-i", csv_input, "-o", tmp_path], capsys)
+    folder = tmp_path / "a_folder"  # a directory is no file to write (and holds no input)
+    folder.mkdir()
+    code, err = reckon([model, "-i", csv_input, "-o", folder], capsys)
     assert code == 2 and "cannot write" in err and len(err.strip().splitlines()) == 1
