@@ -48,6 +48,7 @@ from ..nets.layers import (
     split_input_conv,
 )
 from ..nets.tinyio import LIOB
+from .input_fold import InputAffineConv, fold_input_affine, input_statistics
 
 # Leaves whose 2-D twin runs on [B, C, 1, L]; a block says so itself with PLANAR = True (RepBlock, BasicBlock1D).
 _PLANAR_LEAVES = (nn.Conv1d, nn.BatchNorm1d, nn.MaxPool1d, nn.ReLU, nn.Identity)
@@ -105,10 +106,14 @@ def to_cpu_form(model: nn.Module, form: GraphForm = CPU) -> nn.Module:
     `forms.CPU` (conv blocks in 2-D, DPAA streamlined) is the fp32 file's; `forms.CPU_CONV1D` streamlines DPAA only
     and keeps the 1-D convs: the source of the fp16 file, because ONNX Runtime's float16 2-D conv kernels round
     differently (docs/export.md); `forms.CPU_INT8` runs DPAA in 2-D as well and writes the conv reading the input
-    as a `PerSensorConv`: the int8 file's source.
+    as a `PerSensorConv`: the int8 file's source. A form with `input_fold` (`forms.CPU_INT8_FOLDED`,
+    `forms.CPU_CONV1D_FOLDED`) reads the input through an `export.input_fold.InputAffineConv`: the caller folds
+    the model with its calibration statistics, else the contract's constants are used.
     """
     if form.planar_attention and not form.conv2d:
         raise ValueError("planar attention needs 2-D convs")
+    if form.input_fold and not any(isinstance(m, InputAffineConv) for m in model.modules()):
+        model = fold_input_affine(model, *input_statistics(None, model.config.in_channels))
     converted = _convert(copy.deepcopy(model).eval(), form.conv2d, form.planar_attention)
     if form.per_sensor_stem:
         split_input_conv(converted, model.config.in_channels)
