@@ -39,6 +39,18 @@ def test_an_artifact_deleted_with_its_entry_fails(tmp_path, capsys, name):
     assert any(f.startswith(f"- {name} export: required format {name} is not in the manifest") for f in _failures(out))
 
 
+def _as_exported(art, manifest) -> None:
+    """The folder as `export --formats` of its artifacts writes it: the conformance kit of these ONNX files (verify
+    regenerates it) and the manifest's `files`."""
+    from tinyio_export.export.conformance import write_conformance_kit
+    from tinyio_export.export.manifest import folder_files
+
+    shutil.rmtree(art / "conformance")
+    manifest["conformance"] = write_conformance_kit(art, manifest)
+    manifest["files"] = folder_files(art, manifest)
+    write_manifest(art, manifest)
+
+
 def test_require_names_the_formats_a_subset_folder_holds(tmp_path, capsys):
     ckpt, art, manifest = copy_export(tmp_path)
     keep = {"onnx", "int8"}
@@ -46,9 +58,8 @@ def test_require_names_the_formats_a_subset_folder_holds(tmp_path, capsys):
         if a["name"] not in keep:
             remove_artifact(art / a["path"])
     manifest["artifacts"] = [a for a in manifest["artifacts"] if a["name"] in keep]
-    manifest["files"] = [f for f in manifest["files"] if f["path"] != "tinyio.required_operators.config"]
     (art / "tinyio.required_operators.config").unlink()
-    write_manifest(art, manifest)
+    _as_exported(art, manifest)
     code, out, _ = verify_cli(capsys, ckpt, art, "--require", "onnx,int8")
     assert code == 0, out
     code, out, _ = verify_cli(capsys, ckpt, art)  # the default asks for every format the exporter always writes
@@ -71,6 +82,7 @@ def test_the_operator_config_and_reference_inputs_are_hashed(tmp_path, capsys):
     config.write_text(config.read_text() + "ai.onnx;18;Einsum\n")
     code, out, _ = verify_cli(capsys, ckpt, art)
     assert code == 1 and "- folder files: tinyio.required_operators.config changed after export" in out
+    assert "- folder operator_config: tinyio.required_operators.config is not what a fresh conversion writes" in out
     config.unlink()
     code, out, _ = verify_cli(capsys, ckpt, art)
     assert code == 1 and "tinyio.required_operators.config is missing" in out

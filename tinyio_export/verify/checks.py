@@ -68,6 +68,8 @@ def source_check(ckpt: Any, manifest: Mapping[str, Any]) -> Check:
     if src.get("sha256") != ckpt.sha256:
         problems.append(f"artifacts were exported from another checkpoint (checkpoint sha256 {ckpt.sha256[:12]}…, "
                         f"manifest source_checkpoint.sha256 {str(src.get('sha256'))[:12]}…, {src.get('path')})")
+    if src.get("arch") not in (None, ckpt.config.arch):  # the file names and slots follow it: the checkpoint's counts
+        problems.append(f"the manifest names architecture {src.get('arch')!r}, the checkpoint is {ckpt.config.arch}")
     ours = config_to_dict(ckpt.config)
     theirs = src.get("config")
     if isinstance(theirs, dict):
@@ -259,7 +261,7 @@ def contents_check(entry: Mapping[str, Any], directory: Path, config: Any, manif
     path = directory / entry["path"]
     if not artifact_exists(path):
         return Check("contents", "skipped", "not read: artifact file missing")
-    arch = manifest["source_checkpoint"].get("arch") or config.arch
+    arch = config.arch  # the checkpoint's, not the manifest's: the file names follow what was exported from
     slot, problems = _slot_problems(entry, arch)
     try:
         reference = weights() if weights is not None and entry["runtime"] == "coreml" else None

@@ -308,7 +308,27 @@ def ort_problems(got: Path, want: Path) -> list[str]:
 
 
 # ------------------------------------------------------------------------------------------------ Core ML
+_MIL: dict[tuple[str, str], tuple[list[tuple], bytes]] = {}  # (package, its tree hash) -> ops, serialized spec
+
+
 def _mil_ops(path: Path) -> tuple[list[tuple], Any]:
+    """The package's ML Program as (function, op type, name, inputs, outputs, const value) rows, and its spec; read
+    once per content (a fresh package is compared with every verify of a process)."""
+    from coremltools.proto import Model_pb2
+
+    from ..util.files import tree_sha256
+
+    key = (str(Path(path).resolve()), tree_sha256(path))
+    if key not in _MIL:
+        ops, spec = _read_mil_ops(Path(path))
+        _MIL[key] = (ops, spec.SerializeToString())
+    ops, data = _MIL[key]
+    spec = Model_pb2.Model()
+    spec.ParseFromString(data)
+    return ops, spec
+
+
+def _read_mil_ops(path: Path) -> tuple[list[tuple], Any]:
     from ..util.mlpackage import _program, _spec
 
     model, spec = _spec(Path(path))
