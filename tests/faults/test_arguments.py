@@ -89,7 +89,8 @@ def test_verify_junit_directory_is_refused_before_the_checks(tmp_path, cli):
 
     save_checkpoint(tmp_path / "m.pt", TinyIO())
     (tmp_path / "art").mkdir()
-    code, _, err = cli("verify", tmp_path / "m.pt", tmp_path / "art", "--junit", tmp_path)
+    (tmp_path / "reports").mkdir()  # a directory that holds none of verify's inputs
+    code, _, err = cli("verify", tmp_path / "m.pt", tmp_path / "art", "--junit", tmp_path / "reports")
     assert code == 2 and one_line_error(err) and "--junit" in err and "is a directory" in err
 
 
