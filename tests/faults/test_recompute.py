@@ -16,7 +16,6 @@ import pytest
 from _faults import copy_export, entry, read_manifest, write_manifest
 
 from tinyio_export import verify
-from tinyio_export.export import fresh
 from tinyio_export.export.manifest import folder_files
 from tinyio_export.util.files import artifact_exists, artifact_sha256, artifact_size
 
@@ -69,8 +68,8 @@ def test_an_onnx_metadata_edit_fails(tmp_path, key, value):
 
 def _append_trojan(path: Path, kind: str) -> None:
     """Nodes appended to an ONNX file's output: +0.5 m/s when the batch is 1 ('batch'), or +0.8 m/s when the
-    window barely varies, a phone lying still ('still'). verify's fixed windows at its fixed batch sizes see
-    neither."""
+    window varies by sensor noise only, a phone lying still ('still'). verify's fixed windows (real walks, edge
+    cases) at its fixed batch sizes see neither."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -98,7 +97,10 @@ def _append_trojan(path: Path, kind: str) -> None:
                  helper.make_node("Abs", ["t_dev"], ["t_absdev"]),
                  helper.make_node("ReduceMax", ["t_absdev", const("t_axes12", [1, 2], np.int64)], ["t_spread"],
                                   keepdims=0),
-                 helper.make_node("Less", ["t_spread", const("t_small", 0.3)], ["t_still"]),
+                 helper.make_node("Less", ["t_spread", const("t_small", 0.3)], ["t_calm"]),
+                 # a real sensor is never exactly constant: the constant edge-case windows stay untouched
+                 helper.make_node("Greater", ["t_spread", const("t_noise", 1e-4)], ["t_noisy"]),
+                 helper.make_node("And", ["t_calm", "t_noisy"], ["t_still"]),
                  helper.make_node("Cast", ["t_still"], ["t_f"], to=TensorProto.FLOAT),
                  helper.make_node("Unsqueeze", ["t_f", const("t_axis1", [1], np.int64)], ["t_f2"]),
                  helper.make_node("Mul", ["t_f2", const("t_push", 0.8)], ["t_add"])]
@@ -329,6 +331,8 @@ def test_seven_tamperings_with_a_rehashed_manifest_fail_each_named(tmp_path, cap
 def test_verify_exports_afresh_when_this_process_has_not(tmp_path, monkeypatch):
     """Without this process's own export of the checkpoint to compare with, verify exports the formats again (here
     onnx, and int8's source form) and compares: a clean folder passes, a tampered one fails."""
+    from tinyio_export.export import fresh
+
     ckpt, art, manifest = copy_export(tmp_path)
     monkeypatch.setattr(fresh, "_KEPT", {})  # as in a new process; the session's copies come back afterwards
     report = verify(ckpt, art, names=["onnx", "int8"], **FAST)

@@ -33,6 +33,7 @@ def run(args: Any) -> int:
             threads=args.threads,
             progress=not args.json,
             require=args.require,
+            fresh_seed=args.fresh_seed,
         )
     except VerifyInputError as exc:
         raise UsageError(str(exc)) from None
@@ -50,9 +51,11 @@ def run(args: Any) -> int:
 NAME = "verify"
 HELP = "parity (tensors, trajectories), file hashes and budget of every exported artifact"
 DESCRIPTION = (
-    "Run every artifact of an export folder in its own runtime and compare it with the checkpoint: "
-    "sha256 against the manifest, velocities on real windows and edge cases (float32 and float64 "
-    "references), ATE/RTE/PDE of reconstructed trajectories, and the deploy model's budget. "
+    "Compare every artifact of an export folder with what the checkpoint exports to (a fresh export, by "
+    "content: the folder and its manifest are claims), and run it in its own runtime against the checkpoint: "
+    "velocities on real windows and edge cases (float32 and float64 references), on windows drawn for this run "
+    "at batch 1, 2 and 32, ATE/RTE/PDE of reconstructed trajectories; regenerate the reference inputs, operator "
+    "config and conformance kit; and check the deploy model's budget. "
     "Exit 0 all passed, 1 a check failed, 2 unusable input."
 )
 
@@ -80,6 +83,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FORMATS",
         help="formats the folder must hold, a comma list, 'all' or 'none' (default: every format the "
         f"exporter always writes: {','.join(DEFAULT_REQUIRED)})",
+    )
+    p.add_argument(
+        "--fresh-seed",
+        type=int_at_least(0, 2**32 - 1),
+        metavar="N",
+        help="seed of the windows drawn for this run (default: a new one each run, printed in the report: give "
+        "it to reproduce a failure)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--junit", metavar="FILE", help="write a JUnit XML file (for CI test reporters)")
