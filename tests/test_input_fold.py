@@ -91,7 +91,7 @@ def test_a_form_with_the_fold_folds_an_unfolded_model_with_the_contracts_constan
     deploy = reparameterize(TinyIO(SMALL).eval()).double()
     cpu = to_cpu_form(deploy, CPU_INT8_FOLDED).double()
     affine = [m for m in cpu.modules() if isinstance(m, InputAffineConv)]
-    assert len(affine) == 1 and float(affine[0].shift[5]) == pytest.approx(-9.80665 / 2.0)
+    assert len(affine) == 1 and float(affine[0].shift[5]) == -9.8046875 / 4.0
     x = _imu(2, 5)
     with torch.no_grad():
         assert float((cpu(x) - deploy(x)).abs().max()) <= 1e-9
@@ -107,4 +107,28 @@ def test_input_statistics_centre_each_channel_and_scale_by_powers_of_two():
     bad = x.copy()
     bad[0, 0, 0] = np.nan
     assert input_statistics(bad) == input_statistics(None)  # non-finite data: the contract's constants
-    assert input_statistics(None)[0][5] == pytest.approx(9.80665)
+    assert input_statistics(None)[0][5] == float(np.float16(9.80665))  # exact in fp16
+
+
+def test_int8_keeps_the_folds_ops_on_the_raw_input_float_and_quantizes_the_conv_behind_them(tmp_path):
+    """In a folded graph the Pad, Mul and Add read raw IMU values (one uint8 scale cannot serve them): they stay
+    float, and the stem conv behind them, reading the centred, scaled input, is quantized."""
+    import onnx
+
+    from tinyio_export.export.onnx import export_onnx
+    from tinyio_export.quantize import always_float_nodes, pre_process, quantize_qdq
+
+    deploy = reparameterize(TinyIO(SMALL).eval())
+    probe = _imu(8, 7, torch.float32).numpy()
+    source = tmp_path / "folded.onnx"
+    export_onnx(deploy, source, {}, probe, tmp_path, graph_form=CPU_INT8_FOLDED)
+    pre = pre_process(source, tmp_path / "pre.onnx")
+    nodes = {n.name: n for n in onnx.load(str(pre)).graph.node}
+    kept = always_float_nodes(pre)
+    assert sorted(nodes[n].op_type for n in kept if not n.startswith("channel_mean")) == ["Add", "Mul", "Pad"]
+    q = onnx.load(str(quantize_qdq(pre, tmp_path / "q.onnx", probe, activation_type="QUInt8", method="MinMax")))
+    add_out = next(nodes[n].output[0] for n in kept if nodes[n].op_type == "Add")
+    readers = [n.op_type for n in q.graph.node if add_out in n.input]
+    assert readers == ["QuantizeLinear"]  # the stem conv reads the fold's output through Q/DQ
+    raw = {"imu"} | {o for n in q.graph.node if n.name in kept for o in n.output}
+    assert not [n for n in q.graph.node if n.op_type == "QuantizeLinear" and n.input[0] in raw - {add_out}]

@@ -26,9 +26,14 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-# the contract's channels without data: gyro xyz (rad/s) then accel xyz (m/s^2), gravity on the last (vertical)
-CONTRACT_OFFSET = (0.0, 0.0, 0.0, 0.0, 0.0, 9.80665)
-CONTRACT_SCALE = (0.5, 0.5, 0.5, 2.0, 2.0, 2.0)
+# The contract's channels: gyro xyz (rad/s) then accel xyz (m/s^2) in a gravity-aligned frame, gravity on the last.
+# The scales are the powers of two nearest each channel's standard deviation on the bundled calibration split
+# (`input_statistics`: 1, 1, 0.5 rad/s; 2, 2, 4 m/s^2). Fixed, not measured per export, so that a checkpoint's
+# folded graph depends on the checkpoint alone (verify re-exports it to compare). The offset is standard gravity
+# rounded to fp16 (9.8046875): with a power-of-two scale the shift -offset / scale is exact in fp16 too, so an fp16
+# file adds no constant error to every window's input.
+CONTRACT_OFFSET = (0.0, 0.0, 0.0, 0.0, 0.0, 9.8046875)
+CONTRACT_SCALE = (1.0, 1.0, 0.5, 2.0, 2.0, 4.0)
 
 
 class InputAffineConv(nn.Module):
@@ -82,7 +87,7 @@ def _power_of_two(value: float) -> float:
 def input_statistics(windows: np.ndarray | None, in_channels: int = 6) -> tuple[list[float], list[float]]:
     """Per-channel (offset, scale) for the fold: the mean of each channel over `windows` (N, C, L) and its
     standard deviation about that mean, rounded to a power of two. Without usable windows (None, empty, or
-    non-finite) the contract's constants: gravity on the accel's vertical axis, 0.5 rad/s and 2 m/s^2."""
+    non-finite) the contract's constants (`CONTRACT_OFFSET`, `CONTRACT_SCALE`)."""
     if windows is not None and len(windows) and windows.shape[1] == in_channels:
         x = np.asarray(windows, np.float64).transpose(1, 0, 2).reshape(in_channels, -1)
         if np.all(np.isfinite(x)):

@@ -15,6 +15,8 @@ from .calibrate import WindowReader
 
 ACTIVATION_TYPES = ("QUInt8", "QInt8")
 _SHAPE_ONLY_OPS = {"Unsqueeze", "Squeeze", "Reshape", "Flatten", "Identity"}
+# the input fold's ops (export.input_fold: zero Pad, then x * 1/scale + shift by constants): still the raw input
+_INPUT_PREP_OPS = {"Pad", "Mul", "Add", "Sub"}
 METHODS = ("MinMax", "Entropy", "Percentile")
 
 
@@ -48,7 +50,9 @@ def always_float_nodes(path: Path) -> list[str]:
     and heading integrates that error (measured on the demo checkpoint over the held-out sequences: mean ATE
     +6.3 % with the stem conv quantized, +0.5 % with it in float, for 0.7 % of the MACs). The channel means
     are MatMuls with a constant 1/C row (export.onnx), kept float as the ReduceMean they replace was.
-    The input is followed through shape-only ops (the CPU graph form unsqueezes it before the stem conv).
+    The input is followed through shape-only ops (the CPU graph form unsqueezes it before the stem conv) and,
+    in a folded form (`export.input_fold`), through the Pad and the constant Mul / Add that centre and scale it:
+    those stay float (they see the raw values), and the conv behind them reads one centred, scaled tensor.
     In the int8 source form (`export.cpu_form`, per-sensor stem) the nodes reading the input are the
     Slices that cut it into gyro and accel: they stay float, so each slice gets its own scale and the two
     stem convs behind them are quantized.
@@ -56,12 +60,21 @@ def always_float_nodes(path: Path) -> list[str]:
     import onnx
 
     graph = onnx.load(str(path)).graph
-    raw_input = {i.name for i in graph.input} - {i.name for i in graph.initializer}
+    constants = {i.name for i in graph.initializer} | {o for n in graph.node if n.op_type == "Constant"
+                                                       for o in n.output}
+    raw_input = {i.name for i in graph.input} - constants
+    prepared: set[str] = set()  # the fold's outputs: float, read by a quantized conv
+    prep: list[str] = []
     for node in graph.node:  # topological order: views of views are found in one pass
+        reads = raw_input | prepared
         if node.op_type in _SHAPE_ONLY_OPS and node.input and node.input[0] in raw_input:
             raw_input.update(node.output)
+        elif (node.op_type in _INPUT_PREP_OPS and reads & set(node.input)
+              and all(t in constants or t in reads or not t for t in node.input)):
+            prepared.update(node.output)
+            prep.append(node.name)
     return [n.name for n in graph.node if (n.op_type == "MatMul" and n.name.startswith(CHANNEL_MEAN_PREFIX))
-            or (n.op_type not in _SHAPE_ONLY_OPS and raw_input & set(n.input))]
+            or n.name in prep or (n.op_type not in _SHAPE_ONLY_OPS and raw_input & set(n.input))]
 
 
 def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activation_type: str, method: str,
