@@ -68,8 +68,9 @@ def test_an_onnx_metadata_edit_fails(tmp_path, key, value):
 
 def _append_trojan(path: Path, kind: str) -> None:
     """Nodes appended to an ONNX file's output: +0.5 m/s when the batch is 1 ('batch'), or +0.8 m/s when the
-    window varies by sensor noise only, a phone lying still ('still'). verify's fixed windows (real walks, edge
-    cases) at its fixed batch sizes see neither."""
+    gyroscope varies by sensor noise only (under 0.01 rad/s), a phone lying still ('still': a person standing
+    moves it more). verify's fixed windows (walks with pauses, constant edge cases) at its fixed batch sizes see
+    neither."""
     import onnx
     from onnx import TensorProto, helper, numpy_helper
 
@@ -92,12 +93,14 @@ def _append_trojan(path: Path, kind: str) -> None:
                  helper.make_node("Cast", ["t_is1"], ["t_f"], to=TensorProto.FLOAT),
                  helper.make_node("Mul", ["t_f", const("t_half", 0.5)], ["t_add"])]
     else:
-        nodes = [helper.make_node("ReduceMean", [inp, const("t_axis2", [2], np.int64)], ["t_mean"], keepdims=1),
-                 helper.make_node("Sub", [inp, "t_mean"], ["t_dev"]),
+        nodes = [helper.make_node("Slice", [inp, const("t_s0", [0], np.int64), const("t_s3", [3], np.int64),
+                                            const("t_s1", [1], np.int64)], ["t_gyro"]),
+                 helper.make_node("ReduceMean", ["t_gyro", const("t_axis2", [2], np.int64)], ["t_mean"], keepdims=1),
+                 helper.make_node("Sub", ["t_gyro", "t_mean"], ["t_dev"]),
                  helper.make_node("Abs", ["t_dev"], ["t_absdev"]),
                  helper.make_node("ReduceMax", ["t_absdev", const("t_axes12", [1, 2], np.int64)], ["t_spread"],
                                   keepdims=0),
-                 helper.make_node("Less", ["t_spread", const("t_small", 0.3)], ["t_calm"]),
+                 helper.make_node("Less", ["t_spread", const("t_small", 0.01)], ["t_calm"]),
                  # a real sensor is never exactly constant: the constant edge-case windows stay untouched
                  helper.make_node("Greater", ["t_spread", const("t_noise", 1e-4)], ["t_noisy"]),
                  helper.make_node("And", ["t_calm", "t_noisy"], ["t_still"]),
