@@ -145,7 +145,8 @@ def _export_locked(ckpt: Any, out: Path, wanted: list[str], explicit: bool, *, c
         mf.save_reference(staging / mf.REFERENCE_NAME, ref_x, ref_y)
         ref_info.update(file=mf.REFERENCE_NAME, outputs="velocity of the source checkpoint's model "
                         f"({ckpt.form} form, eval, float32), stored beside the inputs",
-                        calibration_data=str(calib_path) if calib_path else None)
+                        calibration_data=str(calib_path) if calib_path else None,
+                        calibration_windows_max=int(max_calib_windows))
         source = {"path": str(ckpt.path) if ckpt.path else None, "sha256": ckpt.sha256, "form": ckpt.form,
                   "arch": config.arch, "config": config_to_dict(config)}
         manifest = mf.new_manifest(source, ref_info)

@@ -444,11 +444,14 @@ def calibration_for(manifest: Mapping[str, Any], config: Any) -> Any:
 
     from ..quantize import calibration_windows
 
-    path = (manifest.get("reference_inputs") or {}).get("calibration_data")
+    info = manifest.get("reference_inputs") or {}
+    path = info.get("calibration_data")
     if not path:
         return None
+    most = info.get("calibration_windows_max", 512)
+    most = most if isinstance(most, int) and not isinstance(most, bool) and 0 < most <= 65536 else 512
     try:
         sequences = load_sequences(path)
-        return calibration_windows(sequences, config.window, WINDOW_STEP, 512)
+        return calibration_windows(sequences, config.window, WINDOW_STEP, most)
     except Exception as exc:
         return f"calibration data {path}: {first_line(exc)}"
