@@ -138,7 +138,7 @@ def test_verify_passes_then_fails_on_a_tampered_tflite(exported, checkpoint, hel
     assert report.passed, report.failures()
     for name in LITERT:
         result = next(r for r in report.artifacts if r.name == name)
-        assert [c.status for c in result.checks] == ["passed"] * 4, [(c.name, c.message) for c in result.checks]
+        assert [c.status for c in result.checks] == ["passed"] * 6, [(c.name, c.message) for c in result.checks]
 
     art = tmp_path / "artifacts"
     shutil.copytree(out, art)

@@ -241,7 +241,8 @@ def artifact_result(entry: Mapping[str, Any], directory: Path, config: Any, mani
     else:
         res.checks.append(Check("tensors", "skipped", "not run: artifact file missing"))
     if runner is None:
-        res.checks.append(Check("trajectories", "skipped", "not run: artifact could not be loaded"))
+        res.checks += [Check(name, "skipped", "not run: artifact could not be loaded")
+                       for name in ("batches", "trajectories")]
         return res
     res.checks.append(timed(lambda: guarded("tensors", lambda: tensor_check(
         entry, runner, inputs.x_real, inputs.x_edge, inputs.edge_names, ref))))

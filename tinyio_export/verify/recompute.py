@@ -49,7 +49,7 @@ from .compare import archive_problems, byte_problems, first_lines, mil_problems,
 from .results import Check
 
 # how each format is compared with its fresh export (docs/ci.md, "What a PASS proves")
-IDENTICAL = {"onnx", "mobile", "executorch", "litert"}  # the exporter is deterministic: the same bytes
+IDENTICAL = {"onnx", "mobile", "executorch", "litert"}  # the exporter is deterministic: the same bytes (the default)
 BY_CONTENT = {"ort": ort_problems, "torchscript": archive_problems, "lite": archive_problems,
               "coreml": mil_problems, "coreml-fp16": mil_problems}
 SEARCHED = {"int8", "fp16", "litert-int8"}  # made by a search: reproduced from its choices, read from the file
@@ -171,14 +171,14 @@ def structure_check(entry: Mapping[str, Any], directory: Path, made: FreshExport
         want = made.artifact(name)
     except FreshUnavailable as exc:
         return Check("structure", "skipped", str(exc), {"not_run_here": str(exc)})
-    if name in IDENTICAL:
-        problems = byte_problems(path, want)
-        if problems and name in ("onnx", "mobile"):
-            problems = onnx_graph_problems(path, want) or problems
-        how = "byte for byte"
-    else:
+    if name in BY_CONTENT:
         problems = BY_CONTENT[name](path, want)
         how = "by content"
+    else:  # IDENTICAL, and any format added to the table: its exporter is taken to be deterministic
+        problems = byte_problems(path, want)
+        if problems and path.suffix == ".onnx":
+            problems = onnx_graph_problems(path, want) or problems
+        how = "byte for byte"
     details = {"compared_with": f"a fresh export of {name}", "rule": how}
     if problems:
         return Check("structure", "failed", f"not what this checkpoint exports to: {first_lines(problems)}", details)
