@@ -132,3 +132,31 @@ def test_int8_keeps_the_folds_ops_on_the_raw_input_float_and_quantizes_the_conv_
     assert readers == ["QuantizeLinear"]  # the stem conv reads the fold's output through Q/DQ
     raw = {"imu"} | {o for n in q.graph.node if n.name in kept for o in n.output}
     assert not [n for n in q.graph.node if n.op_type == "QuantizeLinear" and n.input[0] in raw - {add_out}]
+
+
+def test_the_recipe_writes_the_same_file_every_time_without_a_search(tmp_path):
+    """One fixed recipe, no timing or ATE choice: two runs on the same windows write the same bytes; a criterion it
+    misses writes nothing (the caller then falls back to the search)."""
+    from tinyio_export.export.onnx import export_onnx
+    from tinyio_export.quantize import INT8_RECIPE, pre_process, quantize_int8_recipe
+
+    deploy = reparameterize(TinyIO(SMALL).eval())
+    windows = _imu(32, 8, torch.float32).numpy()
+    source = tmp_path / "folded.onnx"
+    export_onnx(deploy, source, {}, windows[:8], tmp_path, graph_form=CPU_INT8_FOLDED)
+    pre = pre_process(source, tmp_path / "pre.onnx")
+    outs, reports = [], []
+    for i in range(2):
+        out = tmp_path / f"recipe-{i}.onnx"
+        reports.append(quantize_int8_recipe(pre, out, windows, ate_fn=lambda p: 1.0, workdir=tmp_path / f"w{i}",
+                                            reference_path=source, metadata={}, tolerance_pct=5.0, latency_runs=6))
+        outs.append(out)
+    assert outs[0].exists() and outs[0].read_bytes() == outs[1].read_bytes(), reports[0]["per_window_error"]
+    assert all(r["criterion"]["met"] and r["method"] == "recipe" for r in reports)
+    assert reports[0]["activation_type"] == INT8_RECIPE["activation_type"] and reports[0]["quantized_nodes"] > 5
+    never = tmp_path / "never.onnx"
+    missed = quantize_int8_recipe(pre, never, windows, ate_fn=lambda p: 1.0 if p == source else 1.2,
+                                  workdir=tmp_path / "w-never", reference_path=source, metadata={},
+                                  tolerance_pct=5.0, latency_runs=6)
+    assert missed["criterion"]["met"] is False and not never.exists()
+    assert missed["ate_change_pct"] == pytest.approx(20.0)

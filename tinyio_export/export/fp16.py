@@ -1,6 +1,6 @@
 """The `fp16` format: float16 weights and compute with float32 I/O, converted from the 1-D conv graph form (ONNX
 Runtime's fp16 2-D conv kernels round differently), with as few leading layers in float32 as the bound needs
-(`quantize.search_fp16`)."""
+(`quantize.search_fp16`); the manifest's `search_ran` says whether the all-fp16 file missed and the search ran."""
 from __future__ import annotations
 
 from ..onnx_file import OPSET
@@ -26,6 +26,8 @@ def write_fp16(ctx: FormatContext, opts: ExportOptions) -> dict:
                          reference=ctx.reference(windows), edge_windows=edge, edge_reference=ctx.reference(edge),
                          tolerance=tolerance, log=ctx.say)
     report["source_graph_form"] = source_report["graph_form"]
+    # the float32-layers search is the fallback: it ran only when the all-fp16 file missed the margin
+    report["search_ran"] = len(report["trials"]) > 1
     where = f"on {len(windows)} reference, calibration and held-out windows"
     if not report["within_bound"]:
         raise CheckFailed(f"fp16: max |dv| {report['max_abs']:.3g} m/s (edge cases {report['edge_max_scaled']:.3g} "
@@ -33,7 +35,8 @@ def write_fp16(ctx: FormatContext, opts: ExportOptions) -> dict:
                           f"{len(report['float32_layers'])} layer(s) in float32", fp16_conversion=report)
     check, tol = ctx.fixed_check("fp16")
     kept = report["float32_layers"]
-    detail = f"max diff {check['max_abs_diff']:.2g}" + (f", {len(kept)} layer(s) in float32" if kept else "")
+    detail = f"max diff {check['max_abs_diff']:.2g}" + (f", {len(kept)} layer(s) in float32 (searched)" if kept
+                                                         else ", all fp16")
     if not report["met"]:
         report["warning"] = (f"max |dv| {report['max_abs']:.3g} m/s {where}: within the {tolerance:g} bound but "
                              f"not its {FP16_SEARCH_MARGIN:g} x margin; other data may exceed it")

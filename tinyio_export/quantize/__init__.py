@@ -1,9 +1,14 @@
 """int8 (ONNX Runtime static QDQ quantization) and fp16 versions of the exported ONNX model.
 
 The package, by concern: `calibrate` (calibration windows), `ate` (the acceptance criterion), `latency`,
-`qdq` (one static QDQ candidate), `sqnr` (per-layer error), `search` (the int8 search), `fp16`.
+`qdq` (one static QDQ candidate), `sqnr` (per-layer error), `recipe` (int8 without a search), `search`
+(the int8 search), `fp16`.
 
-int8, in order (`quantize_int8`):
+int8 first tries one fixed recipe (`recipe.quantize_int8_recipe`: the folded graph, every node in int8 but the
+raw input's, QUInt8 MinMax; no search, so every export of a checkpoint writes the same file); when that misses the
+criterion, the search below runs, as the last resort.
+
+The search, in order (`quantize_int8`):
 
 1. `quant_pre_process` (shape inference + basic graph optimization) of the fp32 file.
 2. Activation type by measurement: QUInt8 and QInt8 activations (QInt8 per-channel weights, MinMax)
@@ -31,10 +36,11 @@ from .calibrate import WindowReader, calibration_windows
 from .fp16 import FP16_SEARCH_MARGIN, convert_fp16, fp16_errors, layer_groups, search_fp16
 from .latency import compare_latency
 from .qdq import ACTIVATION_TYPES, METHODS, always_float_nodes, pre_process, quantize_qdq
+from .recipe import INT8_RECIPE, quantize_int8_recipe
 from .search import EXCLUSION_STEPS, INT8_SEARCH_MARGIN, quantize_int8
 from .sqnr import per_layer_errors
 
 __all__ = ["AteFn", "default_ate_fn", "WindowReader", "calibration_windows", "FP16_SEARCH_MARGIN", "convert_fp16",
            "fp16_errors", "layer_groups", "search_fp16", "compare_latency", "ACTIVATION_TYPES", "METHODS",
            "always_float_nodes", "pre_process", "quantize_qdq", "EXCLUSION_STEPS", "INT8_SEARCH_MARGIN",
-           "quantize_int8", "per_layer_errors"]
+           "quantize_int8", "per_layer_errors", "INT8_RECIPE", "quantize_int8_recipe"]

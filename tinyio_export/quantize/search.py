@@ -38,22 +38,26 @@ def _memoized_by_content(ate_fn: AteFn) -> AteFn:
 INT8_SEARCH_MARGIN = 0.8  # the search aims below verify's tensor ceilings: verify measures on other windows
 
 
-def _int8_criterion(reference_path: Path, windows: np.ndarray, float_ate: float,
-                    tolerance_pct: float) -> Callable[[Path, float], bool]:
-    """`meets(path, ate)`: |ATE change| within `tolerance_pct` and the per-window output error on (up to 256 of)
-    `windows` below `INT8_SEARCH_MARGIN` x the project's int8 ceilings (verify_rules), against the fp32 file."""
+def int8_criterion(reference_path: Path, windows: np.ndarray, float_ate: float, tolerance_pct: float
+                   ) -> tuple[Callable[[Path, float], bool], Callable[[Path], dict[str, float]]]:
+    """(`meets(path, ate)`, `figures(path)`): `meets` is |ATE change| within `tolerance_pct` and the per-window output
+    error on (up to 256 of) `windows` below `INT8_SEARCH_MARGIN` x the project's int8 ceilings (verify_rules), against
+    the fp32 file; `figures` gives that per-window error's median, p90 and max (m/s)."""
 
     x = windows[np.linspace(0, len(windows) - 1, min(256, len(windows))).round().astype(int)]
     reference = np.asarray(run_windows(load_session(str(reference_path)), x), np.float64)
     ceilings = project_bounds("int8", typical_speed(reference))
 
+    def figures(path: Path) -> dict[str, float]:
+        return int8_error_figures(run_windows(load_session(str(path)), x), reference)
+
     def meets(path: Path, ate: float) -> bool:
         if not abs(change_pct(ate, float_ate)) <= tolerance_pct:
             return False
-        figures = int8_error_figures(run_windows(load_session(str(path)), x), reference)
-        return all(figures[k] <= INT8_SEARCH_MARGIN * ceilings[k] for k in ("p50_abs", "p90_abs"))
+        found = figures(path)
+        return all(found[k] <= INT8_SEARCH_MARGIN * ceilings[k] for k in ("p50_abs", "p90_abs"))
 
-    return meets
+    return meets, figures
 
 
 def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_fn: AteFn, workdir: Path,
@@ -91,7 +95,7 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
     # 3. calibration method, by ATE: verify's rules are two-sided (a quantized file that moves the trajectory a
     # lot either way is not the same model), and bound the per-window tensor error, so the search meets both
     float_ate = float(ate_fn(reference_path))
-    meets = _int8_criterion(reference_path, windows, float_ate, tolerance_pct)
+    meets, _ = int8_criterion(reference_path, windows, float_ate, tolerance_pct)
     tried = []
     for method in methods:
         path = candidates[act_type] if method == "MinMax" else quantize_qdq(
