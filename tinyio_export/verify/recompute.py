@@ -41,7 +41,6 @@ from ..export.int8 import INT8_SOURCE_KEY
 from ..export.manifest import REFERENCE_COUNT, REFERENCE_NAME, reference_inputs
 from ..export.ort import OPERATOR_CONFIG_KEY
 from ..export.step import ExportOptions
-from ..forms import CPU_CONV1D, CPU_INT8
 from ..onnx_file import build_metadata
 from ..util.errors import ToolMissing, first_line
 from ..util.files import artifact_exists, artifact_sha256
@@ -126,7 +125,7 @@ class FreshExport:
         from ..quantize.qdq import pre_process
 
         ctx = self._context()
-        form = CPU_INT8 if key == INT8_SOURCE_KEY else CPU_CONV1D
+        form = ctx.source("int8" if key == INT8_SOURCE_KEY else "fp16")  # the form the format's row is made from
         path = ctx.work / f"{form.name}.onnx"
         try:
             export_onnx(ctx.deploy, path, self.meta("fp32"), self.ref_x[:8], ctx.work, graph_form=form)
@@ -242,8 +241,9 @@ def _int8_structure(path: Path, made: FreshExport) -> Check:
     if floats > INT8_MAX_FLOAT_OPS:
         problems.append(f"{floats} of its {total} weight ops compute in float: more than the int8 search leaves "
                         f"({INT8_MAX_FLOAT_OPS}): an int8 file in name only")
-    rule = ("the float graph its Q/DQ pairs encode, node for node, against a fresh export of the cpu-int8 graph "
-            "form (pre-processed as the quantizer's input); each weight within half its quantization step; the "
+    rule = (f"the float graph its Q/DQ pairs encode, node for node, against a fresh export of the "
+            f"{FORMATS['int8'].source.name} graph form (pre-processed as the quantizer's input); each weight within "
+            "half its quantization step; the "
             "activation ranges are calibrated (not reproduced: judged by the tensor checks)")
     if problems:
         return Check("structure", "failed", f"not a quantization of what this checkpoint exports to: "
