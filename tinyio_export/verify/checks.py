@@ -320,15 +320,20 @@ def batch_check(entry: Mapping[str, Any], runner: Callable, x: np.ndarray, kinds
                 batches: Sequence[int], speed: float) -> Check:
     """The file on inputs drawn for this run (`kinds`: 'real', 'still' or 'edge' per window), fed at each of
     `batches` windows per call (a phone streams at 1; the reckoner batches up to its chunk), against the
-    checkpoint's model (`ref`): the precision's bounds at every batch size.
+    checkpoint's model (`ref`) and against the file's own outputs in one batch.
 
-    fp32 / fp16: max |dv| <= tol on real and still windows, tol * (1 + |v_ref|) on edge cases. int8 (as the tensor
-    check): median, p90 and max of the per-window error on real windows; on still-phone windows their median
-    within the p90 bound and each within the max; edge cases only finite. Any non-finite output fails."""
+    At every batch size: the outputs equal the one-batch outputs within the precision's tolerance (int8: its
+    median bound); fp32 / fp16: max |dv| <= tol on real and still windows, tol * (1 + |v_ref|) on edge cases;
+    int8: the median and the max of the per-window error on real windows within their bounds (a p90 of a few
+    dozen windows drawn afresh is too noisy to judge by: the tensor check judges it), the still-phone windows'
+    median within the p90 bound; edge cases only finite. Any non-finite output fails."""
     bounds, notes = _bounds(entry, speed)
     kinds = np.asarray(kinds)
     real, still, edge = kinds == "real", kinds == "still", kinds == "edge"
+    int8 = entry["precision"] == "int8"
+    same_tol = bounds["p50_abs"] if int8 else bounds["max_abs"]
     problems, per_batch = [], {}
+    whole = np.asarray(runner(x), np.float64).reshape(-1, 2) if len(x) else np.zeros((0, 2))
     for batch in batches:
         y = np.concatenate([np.asarray(runner(x[i:i + batch]), np.float64).reshape(-1, 2)
                             for i in range(0, len(x), batch)]) if len(x) else np.zeros((0, 2))
@@ -340,27 +345,31 @@ def batch_check(entry: Mapping[str, Any], runner: Callable, x: np.ndarray, kinds
         per_window = err.max(axis=1)
         figures = {"max_abs_real": float(per_window[real].max(initial=0.0)),
                    "max_abs_still": float(per_window[still].max(initial=0.0)),
-                   "max_scaled_edge": float((err[edge] / (1 + np.abs(ref[edge]))).max(initial=0.0))}
+                   "max_scaled_edge": float((err[edge] / (1 + np.abs(ref[edge]))).max(initial=0.0)),
+                   "vs_one_batch": float(np.abs(y - whole).max(initial=0.0)) if whole.shape == y.shape else None}
         found = []
         if not np.isfinite(y).all():
             found.append(f"non-finite output on {int((~np.isfinite(y)).any(axis=1).sum())} window(s)")
-        elif entry["precision"] == "int8":
-            got = int8_error_figures(y[real], ref[real])
-            still_median = float(np.median(per_window[still])) if still.any() else 0.0
-            figures.update(got, still_median=still_median)
-            found += [f"{label} {got[key]:.3g} > {bounds[key]:.3g}" for key, label in
-                      (("p50_abs", "median |dv|"), ("p90_abs", "p90 |dv|"), ("max_abs", "max |dv|"))
-                      if got[key] > bounds[key]]
-            if still_median > bounds["p90_abs"] or figures["max_abs_still"] > bounds["max_abs"]:
-                found.append(f"still-phone windows off by {still_median:.3g} m/s (median), "
-                             f"{figures['max_abs_still']:.3g} (max)")
         else:
-            tol = bounds["max_abs"]
-            for key, label in (("max_abs_real", "real"), ("max_abs_still", "still-phone")):
-                if figures[key] > tol:
-                    found.append(f"max |dv| {figures[key]:.3g} m/s on {label} windows > {tol:g}")
-            if figures["max_scaled_edge"] > tol:
-                found.append(f"edge cases {figures['max_scaled_edge']:.3g} scaled > {tol:g}")
+            if figures["vs_one_batch"] is not None and not figures["vs_one_batch"] <= same_tol:
+                found.append(f"outputs differ from the file's own in one batch by {figures['vs_one_batch']:.3g} m/s "
+                             f"(> {same_tol:.3g})")
+            if int8:
+                got = int8_error_figures(y[real], ref[real])
+                still_median = float(np.median(per_window[still])) if still.any() else 0.0
+                figures.update(got, still_median=still_median)
+                found += [f"{label} {got[key]:.3g} > {bounds[key]:.3g}" for key, label in
+                          (("p50_abs", "median |dv|"), ("max_abs", "max |dv|")) if got[key] > bounds[key]]
+                if still_median > bounds["p90_abs"] or figures["max_abs_still"] > bounds["max_abs"]:
+                    found.append(f"still-phone windows off by {still_median:.3g} m/s (median), "
+                                 f"{figures['max_abs_still']:.3g} (max)")
+            else:
+                tol = bounds["max_abs"]
+                for key, label in (("max_abs_real", "real"), ("max_abs_still", "still-phone")):
+                    if figures[key] > tol:
+                        found.append(f"max |dv| {figures[key]:.3g} m/s on {label} windows > {tol:g}")
+                if figures["max_scaled_edge"] > tol:
+                    found.append(f"edge cases {figures['max_scaled_edge']:.3g} scaled > {tol:g}")
         per_batch[str(batch)] = figures
         if found:
             problems.append(f"batch {batch}: " + ", ".join(found))
