@@ -374,7 +374,7 @@ def batch_check(entry: Mapping[str, Any], runner: Callable, x: np.ndarray, kinds
         if found:
             problems.append(f"batch {batch}: " + ", ".join(found))
     details = {"batches": list(batches), "windows": {k: int((kinds == k).sum()) for k in ("real", "still", "edge")},
-               "bounds": bounds, "per_batch": per_batch, "warnings": notes}
+               "bounds": bounds, "bound_notes": notes, "per_batch": per_batch}  # notes: the tensor check warns
     if problems:
         return Check("batches", "failed", "; ".join(problems), details)
     worst = max((f["max_abs_real"] for f in per_batch.values()), default=0.0)
