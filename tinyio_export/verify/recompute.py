@@ -295,8 +295,12 @@ def reference_problems(directory: Path, manifest: Mapping[str, Any], ckpt: Any,
 
     try:
         inputs, outputs = load_reference(directory)
+        with np.load(directory / REFERENCE_NAME) as data:
+            members = sorted(data.files)
     except Exception as exc:  # missing, not an npz, other arrays
         return [f"{REFERENCE_NAME} cannot be read ({first_line(exc)})"], []
+    if members != ["inputs", "outputs"]:
+        return [f"{REFERENCE_NAME} holds {', '.join(members)}: the exporter writes inputs and outputs only"], []
     config = ckpt.config
     claimed = (manifest.get("reference_inputs") or {}).get("count", REFERENCE_COUNT)
     count = claimed if isinstance(claimed, int) and not isinstance(claimed, bool) and 0 < claimed <= \
