@@ -75,7 +75,7 @@ class ExportContext:
 
     def keep(self, key: str, path: Path) -> None:
         """Keep a private copy of `path` (an artifact, or a graph one is made from) for verify (`export.fresh`)."""
-        fresh.remember(self.ckpt.sha256, key, path)
+        fresh.remember(fresh.checkpoint_key(self.ckpt), key, path)
 
     def built(self, name: str) -> Path:
         """The staged file of artifact `name` that another format is made from; raises when its export failed."""

@@ -65,7 +65,7 @@ class FreshExport:
     folder), each at most once per process (`export.fresh`)."""
 
     def __init__(self, ckpt: Any, ref_x: np.ndarray, ref_y: np.ndarray) -> None:
-        self.ckpt, self.sha = ckpt, ckpt.sha256
+        self.ckpt, self.sha, self.key = ckpt, ckpt.sha256, fresh.checkpoint_key(ckpt)
         self.ref_x, self.ref_y = ref_x, ref_y
         self._dir: Path | None = None
         self._ctx: ExportContext | None = None
@@ -90,7 +90,7 @@ class FreshExport:
         return build_metadata(self.ckpt.deploy_model().config, self.sha, precision)
 
     def kept(self, key: str) -> list[Path]:
-        return fresh.recall(self.sha, key)
+        return fresh.recall(self.key, key)
 
     def artifact(self, name: str) -> Path:
         """The artifact `name` as this checkpoint exports it (a deterministic format), made once per process."""
@@ -114,7 +114,7 @@ class FreshExport:
         except Exception as exc:  # the exporter failed here: nothing to compare with
             raise FreshUnavailable(f"cannot export {name} afresh here ({first_line(exc)})") from None
         self.exported.append(name)
-        return fresh.remember(self.sha, name, ctx.path(name)) or ctx.path(name)
+        return fresh.remember(self.key, name, ctx.path(name)) or ctx.path(name)
 
     def source(self, key: str) -> Path:
         """A graph a searched format is made from: the pre-processed int8 source, or the fp16 source."""
@@ -134,7 +134,7 @@ class FreshExport:
         except Exception as exc:
             raise FreshUnavailable(f"cannot export the {form.name} form afresh here ({first_line(exc)})") from None
         self.exported.append(form.name)
-        return fresh.remember(self.sha, key, path) or path
+        return fresh.remember(self.key, key, path) or path
 
     def operator_config(self) -> Path:
         """The operator config a fresh conversion of this checkpoint's .onnx writes."""
@@ -145,7 +145,7 @@ class FreshExport:
         path = self._context().operator_config_path()
         if not path.is_file():  # the .ort came from this process's export, whose config was not kept
             raise FreshUnavailable("no operator config from a fresh conversion")
-        return fresh.remember(self.sha, OPERATOR_CONFIG_KEY, path) or path
+        return fresh.remember(self.key, OPERATOR_CONFIG_KEY, path) or path
 
     def workdir(self) -> Path:
         return self._context().work
@@ -199,7 +199,7 @@ def _fp16_structure(path: Path, made: FreshExport) -> Check:
         convert_fp16(source, candidate, made.meta("fp16"), keep_float=[n for _, names in groups[:k] for n in names])
         first = first or candidate
         if candidate.read_bytes() == target:
-            fresh.remember(made.sha, "fp16", candidate)
+            fresh.remember(made.key, "fp16", candidate)
             return Check("structure", "passed", f"identical to the fp16 conversion of a fresh export with {k} leading "
                                                 "layer(s) in float32", {"float32_layers": [g for g, _ in groups[:k]]})
     problems = onnx_graph_problems(path, first) if first is not None else []
