@@ -82,9 +82,29 @@ def test_cli_profile_dispatches_on_the_suffix(capsys, tmp_path):
     report = json.loads(capsys.readouterr().out)
     assert report["format"] == "onnx" and report["within_budget"] and report["ort_memory"]["runs"] == 20
     assert "limit_mb" in report["ort_memory"] and report["budget"]["params"]["ok"]
+    assert report["ort_memory"]["judged"] is False
     assert main(["profile", str(out / "tinyio.ort")]) == 0
     text = capsys.readouterr().out
     assert "counted on tinyio.onnx" in text and "ONNX Runtime (fresh process" in text
+    assert "within budget" in text and "OVER" not in text and "mislabelled" in text
     (tmp_path / "junk.onnx").write_bytes(b"junk")
     assert main(["profile", str(tmp_path / "junk.onnx")]) == 2
     assert main(["profile", str(tmp_path / "missing.ort")]) == 2
+
+
+def test_onnx_profile_has_one_verdict_when_ort_memory_exceeds_the_peak_limit(capsys, tmp_path):
+    """ONNX Runtime's RSS (arena, kernels) above the budget's peak memory is shown, not a second verdict."""
+    path = small_export()[3] / "tinyio.onnx"
+    analytic = profile_file(path)["peak_memory_mb"]
+    budget = tmp_path / "budget.toml"  # the analytic peak fits, the measured RSS growth (tens of MB) does not
+    budget.write_text(f"[limits]\nparams = 1e9\nflops = 1e12\npeak_memory_mb = {analytic * 1.05}\n")
+    assert main(["profile", str(path), "--budget", str(budget), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["within_budget"] and report["ort_memory"]["within_limit"] is False  # the case this is about
+    assert main(["profile", str(path), "--budget", str(budget)]) == 0
+    text = capsys.readouterr().out
+    assert "within budget" in text and "OVER" not in text and "not judged by the budget" in text
+    budget.write_text(f"[limits]\nparams = 1e9\nflops = 1e12\npeak_memory_mb = {analytic * 0.5}\n")
+    assert main(["profile", str(path), "--budget", str(budget)]) == 1
+    text = capsys.readouterr().out
+    assert "OVER BUDGET" in text and "within budget" not in text

@@ -73,7 +73,7 @@ def test_profile_json_and_budget_exit_codes(tmp_path, capsys):
     tight.write_text('[limits]\nparams = 2_900_000\nflops = 37_595_500\npeak_memory_mb = 22.679\n')
     assert main(["profile", "--arch", "tinyio", "--budget", str(tight)]) == 1
     out = capsys.readouterr().out
-    assert "OVER BUDGET" in out and "OVER" in out
+    assert "OVER BUDGET" in out and "within budget" not in out
     (tmp_path / "bad.toml").write_text("[limits]\nparams = 1\n")
     assert main(["profile", "--arch", "tinyio", "--budget", str(tmp_path / "bad.toml")]) == 2
     assert "lacks flops" in capsys.readouterr().err
@@ -84,3 +84,43 @@ def test_rresnet_profile_via_the_console_script():
                          capture_output=True, text=True, check=True).stdout
     report = json.loads(out)
     assert report["train"]["flops"] == 38_252_032 and report["train"]["params"] == 4_634_882
+
+
+def test_profile_prints_one_verdict_and_the_paper_footnotes(capsys):
+    assert main(["profile", "--arch", "tinyio"]) == 0
+    out = capsys.readouterr().out
+    assert "within budget" in out and "OVER" not in out
+    # the ratio columns against the paper's FLOPs are explained on the terminal, not only in the docs
+    assert "ratio: ours / the paper's" in out and "mislabelled" in out and "docs/architecture.md" in out
+    assert main(["profile", "--arch", "r-resnet"]) == 0
+    assert "mislabelled" not in capsys.readouterr().out  # R-ResNet's paper figures fit its layout
+
+
+@pytest.mark.parametrize("name, kind", [("tinyio.tflite", "LiteRT"), ("tinyio.int8.tflite", "LiteRT"),
+                                        ("tinyio.pte", "ExecuTorch"), ("tinyio.ptl", "PyTorch Lite"),
+                                        ("tinyio.mlpackage", "Core ML")])
+def test_profile_refuses_other_exported_formats_by_name(tmp_path, capsys, name, kind):
+    path = tmp_path / name
+    if name.endswith(".mlpackage"):
+        path.mkdir()
+    else:
+        path.write_bytes(b"\0" * 64)
+    assert main(["profile", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert kind in err and "not a checkpoint" not in err and path.with_suffix(".onnx").name in err
+
+
+def test_profile_refuses_a_torchscript_module_by_name(tmp_path, capsys):
+    import torch
+
+    path = tmp_path / "tinyio.pt"
+    torch.jit.script(torch.nn.Linear(2, 2)).save(str(path))
+    assert main(["profile", str(path)]) == 2
+    assert "a TorchScript module, not a checkpoint" in capsys.readouterr().err
+
+
+def test_profile_help_names_the_exported_formats(capsys):
+    with pytest.raises(SystemExit):
+        main(["profile", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert ".onnx / .ort" in help_text and ".tflite" in help_text

@@ -56,3 +56,19 @@ def check_budget(figures: dict[str, float], budget: Budget) -> dict[str, dict[st
 
 def within_budget(checks: dict[str, dict[str, Any]]) -> bool:
     return all(check["ok"] for check in checks.values())
+
+
+def paper_notes(arch: str) -> list[str]:
+    """The footnotes a table beside the paper's figures needs (what its ratio columns can and cannot say)."""
+    notes = []
+    if arch == "tinyio":
+        notes.append(
+            "FLOPs: the paper's figures are mislabelled (docs/architecture.md): its train-form 26.194 M is what the "
+            "deploy form counts, and its deploy 37.595 M fits no layout with its parameter counts, so a FLOPs ratio "
+            "against them measures no gap; the deploy limit is the paper's 37.595 M as stated."
+        )
+    notes.append(
+        "peak memory: ours is weights + the activation peak; the paper does not say how it measured its figure "
+        "(about twice the weight bytes), so a ratio near 0.5 is expected (docs/profiling.md)."
+    )
+    return notes

@@ -3,6 +3,7 @@ except tables, which are the commands' output)."""
 from __future__ import annotations
 
 import sys
+import textwrap
 import time
 from contextlib import contextmanager
 from typing import Iterator, Sequence
@@ -18,6 +19,11 @@ def table(headers: Sequence[str], rows: Sequence[Sequence[object]], *, align: st
         return "  ".join(c.ljust(w) if a == "l" else c.rjust(w) for c, w, a in zip(row, widths, align)).rstrip()
     lines = [fmt(cells[0]), "  ".join("-" * w for w in widths)] + [fmt(r) for r in cells[1:]]
     return "\n".join(lines)
+
+
+def footnotes(notes: Sequence[str], width: int = 110) -> str:
+    """Notes under a table, one `* ` item each, wrapped to `width` with a hanging indent."""
+    return "\n".join(textwrap.fill(n, width, initial_indent="* ", subsequent_indent="  ") for n in notes)
 
 
 def info(message: str) -> None:

@@ -39,8 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from .budget import check_budget, load_budget, within_budget
-from .console import table
+from .budget import check_budget, load_budget, paper_notes, within_budget
+from .console import footnotes, table
 from .onnx_file import CHANNEL_MEAN_PREFIX, opset_of
 from .util.errors import first_line
 from .util.runs import ort_session
@@ -422,8 +422,11 @@ def onnx_profile_report(path: str | os.PathLike, *, budget_path: str | os.PathLi
     checks = check_budget(report, budget)
     report.update(budget=checks, budget_file=str(budget.path), paper=budget.paper, within_budget=within_budget(checks))
     if report["ort_memory"] and report["ort_memory"]["after_runs_mb"] is not None:
+        # beside the budget's peak memory, not judged by it: RSS counts ONNX Runtime's own arena, kernels and
+        # scratch, while the budget (and the paper's figure) is weights + activations, the analytic figure
         limit = budget.limits["peak_memory_mb"]
-        report["ort_memory"].update(limit_mb=limit, within_limit=report["ort_memory"]["after_runs_mb"] <= limit)
+        report["ort_memory"].update(limit_mb=limit, within_limit=report["ort_memory"]["after_runs_mb"] <= limit,
+                                    judged=False)
     return report
 
 
@@ -451,17 +454,19 @@ def format_onnx_profile_report(report: dict[str, Any]) -> str:
              table(["", "file", "paper (deploy)", "limit", "budget"], rows)]
     mem = report.get("ort_memory")
     if mem:
-        lim = (
-            f" (budget {mem['limit_mb']:.3f} MB: {'ok' if mem['within_limit'] else 'OVER'})"
-            if "limit_mb" in mem
-            else ""
-        )
         f = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
         lines += [
             "",
             f"ONNX Runtime (fresh process, 1 thread): +{f(mem['session_mb'])} MB RSS for the session, "
-            f"+{f(mem['after_runs_mb'])} MB after {mem['runs']} runs{lim}; peak RSS {f(mem['peak_rss_mb'])} MB",
+            f"+{f(mem['after_runs_mb'])} MB after {mem['runs']} runs; peak RSS {f(mem['peak_rss_mb'])} MB",
+            footnotes(["measured, not judged by the budget: RSS counts ONNX Runtime's own arena and kernels; the "
+                       "budget's peak memory is weights + activations (the analytic row above)."]),
         ]
     if report.get("budget") is not None:
-        lines += ["", f"{'within budget' if report['within_budget'] else 'OVER BUDGET'} ({report['budget_file']})"]
+        notes = ["paper (deploy): the paper's TinyIO_deploy column; limit: what the file is held to "
+                 "(models/<arch>/budget.toml)."]
+        lines += ["", footnotes(notes + paper_notes(report.get("arch", "tinyio")))]
+    if report.get("budget") is not None:
+        lines += ["", f"{'within budget' if report['within_budget'] else 'OVER BUDGET'} (params, FLOPs and analytic "
+                      f"peak memory against {report['budget_file']})"]
     return "\n".join(lines)

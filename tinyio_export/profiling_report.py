@@ -4,9 +4,9 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from .budget import check_budget, load_budget, within_budget
+from .budget import check_budget, load_budget, paper_notes, within_budget
 from .checkpoint import load_checkpoint
-from .console import table
+from .console import footnotes, table
 from .nets import build_model, default_config
 from .paths import bundled_checkpoint
 from .profile import profile_model
@@ -74,9 +74,12 @@ def format_profile_report(report: dict[str, Any]) -> str:
         ])
     head = ["", "train", "paper", "ratio", "deploy", "paper", "ratio", "limit", "budget"]
     verdict = "within budget" if report["within_budget"] else "OVER BUDGET"
+    notes = ["ratio: ours / the paper's; limit: what the deploy model is held to (models/<arch>/budget.toml)."]
+    notes += paper_notes(report["arch"])
     return (
         f"{report['arch']} profile of {report['source']}\n"
         f"batch 1, input {tuple(report['input_shape'])}, float32, CPU; FLOPs thop-style (docs/profiling.md)\n\n"
         + table(head, rows)
+        + "\n\n" + footnotes(notes)
         + f"\n\ndeploy model {verdict} ({report['budget_file']})"
     )
