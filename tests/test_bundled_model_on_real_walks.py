@@ -19,7 +19,10 @@ WALKS = 12  # the first walks of the held-out floor in name order: enough for a 
 def test_bundled_model_covers_the_true_distance_on_a_held_out_real_floor():
     walks = sorted((SHARED / "site1" / "F4").glob("*.txt*"))[:WALKS]
     if not walks:
-        pytest.skip(f"real walks not available ({SHARED})")
+        pytest.skip(f"real walks not available ({SHARED}): set TINYIO_INDOOR_DATA to a folder holding "
+                    f"site1/F4/<walk>.txt.gz, the Indoor Location Competition 2.0 sample data "
+                    f"(github.com/location-competition/indoor-location-competition-20, "
+                    f"data/site1/F4/path_data_files/*.txt, each gzipped)")
     predict, _source, window, rate = predictor_for(bundled_checkpoint(), threads=1, step=10)
     result = evaluate_recordings(predict, walks, window, 10, rate)
     scored = [w["metrics"] for w in result["walks"] if w["metrics"] is not None]

@@ -124,7 +124,10 @@ def test_unusable_model_exit_2(setup, capsys, tmp_path):
 def test_real_floor_walk_evaluates():
     walks = sorted(SHARED.glob("site1/F4/*.txt.gz"))
     if not walks:
-        pytest.skip(f"real walks not available ({SHARED})")
+        pytest.skip(f"real walks not available ({SHARED}): set TINYIO_INDOOR_DATA to a folder holding "
+                    f"site1/F4/<walk>.txt.gz, the Indoor Location Competition 2.0 sample data "
+                    f"(github.com/location-competition/indoor-location-competition-20, "
+                    f"data/site1/F4/path_data_files/*.txt, each gzipped)")
     from tinyio_export.evaluate import zero_velocity
     from tinyio_export.evaluate_recordings import evaluate_recordings
 

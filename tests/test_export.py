@@ -318,7 +318,8 @@ def test_a_failed_check_is_listed_and_the_others_stay(exported, tmp_path, monkey
 def test_executorch_requested_without_the_package_is_skipped_with_exit_2(exported, tmp_path):
     try:
         import executorch  # noqa: F401
-        pytest.skip("executorch is installed")
+        pytest.skip("executorch is installed (this checks the skip without it: run it in a venv without the "
+                    "`executorch` extra)")
     except ImportError:
         pass
     manifest = export_artifacts(exported[1], tmp_path / "out", formats=["executorch"], progress=False)

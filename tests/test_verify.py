@@ -310,7 +310,7 @@ def test_retrained_checkpoint_of_the_same_config_fails(exported, tmp_path, heldo
 def test_int8_ate_bound_and_failed_exports_are_enforced(exported, tmp_path, heldout):
     ckpt, _, manifest = exported
     if not any(a["name"] == "int8" for a in manifest["artifacts"]):
-        pytest.skip("no int8 artifact in this export")
+        pytest.skip("no int8 artifact in this export (its export failed: the manifest's `failed` says why)")
     art, manifest = _copy(exported, tmp_path, only=("int8",))
     int8 = _entry(manifest, "int8")
     int8["tolerance"]["ate_change_pct"] = 0.0  # the manifest may tighten the project's 5 %: any change fails

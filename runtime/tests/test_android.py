@@ -158,7 +158,10 @@ def test_csv_named_txt_is_still_a_csv(tmp_path):
 def _first_walk():
     walks = sorted(SHARED.glob("site1/F4/*.txt.gz"))
     if not walks:
-        pytest.skip(f"real walks not available ({SHARED})")
+        pytest.skip(f"real walks not available ({SHARED}): set TINYIO_INDOOR_DATA to a folder holding "
+                    f"site1/F4/<walk>.txt.gz, the Indoor Location Competition 2.0 sample data "
+                    f"(github.com/location-competition/indoor-location-competition-20, "
+                    f"data/site1/F4/path_data_files/*.txt, each gzipped)")
     return walks[0]
 
 

@@ -130,7 +130,8 @@ def test_orientation_modes(walk, capsys, tmp_path):
 
 
 def test_plot_shows_the_step_counter(walk, capsys, tmp_path):
-    pytest.importorskip("matplotlib")
+    pytest.importorskip("matplotlib", reason="matplotlib is not installed (pip install matplotlib; tinyio-export's "
+                        "install brings it)")
     png = tmp_path / "p.png"
     code, out, err = run([walk["model"], "-i", walk["csv"], "-o", tmp_path / "t.csv", "--plot", png], capsys)
     assert code == 0, err

@@ -32,7 +32,8 @@ def read_only_dir(tmp_path):
             yield candidate
             break
     else:
-        pytest.skip("no read-only folder on this machine")
+        pytest.skip("no read-only folder on this machine (as root, chmod does not stop writes and /sys is writable: "
+                    "run as a normal user)")
     folder.chmod(0o755)
 
 

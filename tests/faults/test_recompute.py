@@ -137,13 +137,15 @@ def test_an_int8_graph_with_appended_nodes_fails(tmp_path):
 
 
 def test_a_litert_int8_slot_holding_the_fp32_file_with_an_unused_int8_tensor_fails(tmp_path):
-    pytest.importorskip("ai_edge_litert")
+    pytest.importorskip("ai_edge_litert", reason='the `litert` extra is not installed (pip install -c '
+                                                 'constraints.txt -e ".[litert]")')
     import flatbuffers
     from ai_edge_litert import schema_py_generated as schema
 
     ckpt, art, manifest = copy_export(tmp_path)
     if not any(a["name"] == "litert-int8" for a in manifest["artifacts"]):
-        pytest.skip("no litert-int8 file in this export")
+        pytest.skip("no litert-int8 file in this export (the `litert` extra is installed but its int8 export failed: "
+                    "the manifest's `failed` says why)")
     model = schema.ModelT.InitFromPackedBuf((art / entry(manifest, "litert")["path"]).read_bytes(), 0)
     buffer = schema.BufferT()
     buffer.data = np.arange(16, dtype=np.uint8)
@@ -188,10 +190,12 @@ def _scale_a_constant(ops) -> None:
 
 @pytest.mark.parametrize("edit", [_last_relu_to_sigmoid, _scale_a_constant])
 def test_a_core_ml_graph_edit_fails_on_linux(tmp_path, edit):
-    pytest.importorskip("coremltools")
+    pytest.importorskip("coremltools", reason='the `coreml` extra is not installed (pip install -c constraints.txt '
+                                              '-e ".[coreml]")')
     ckpt, art, manifest = copy_export(tmp_path)
     if not any(a["name"] == "coreml" for a in manifest["artifacts"]):
-        pytest.skip("no Core ML package in this export")
+        pytest.skip("no Core ML package in this export (the `coreml` extra is installed but its export failed: the "
+                    "manifest's `failed` says why)")
     _coreml_spec_edit(art / entry(manifest, "coreml")["path"], edit)
     _rehash(art)
     _, result = _verify_one(ckpt, art, "coreml")
@@ -219,7 +223,8 @@ def test_the_tflite_and_core_ml_metadata_are_the_exporters(tmp_path):
         (package / "Data" / "com.apple.CoreML" / "model.mlmodel").write_bytes(spec.SerializeToString())
         edited.append("coreml")
     if not edited:
-        pytest.skip("neither LiteRT nor Core ML is installed")
+        pytest.skip('neither LiteRT nor Core ML is installed (pip install -c constraints.txt -e ".[litert]" or '
+                    '".[coreml]")')
     _rehash(art)
     report = verify(ckpt, art, names=edited, **FAST)
     for name in edited:

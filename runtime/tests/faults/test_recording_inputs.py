@@ -103,7 +103,9 @@ def test_tyrex_recordings_read_directly_from_gzip(phone, rate):
     files = sorted((TYREX / phone).glob("*.csv.gz"))
     if not files:
         pytest.skip(f"Tyrex recordings not available ({TYREX}/{phone}; set TINYIO_TYREX_DATA to the folder "
-                    f"holding nexus5/ and iphone5/)")
+                    f"holding nexus5/ and iphone5/: the Inria Tyrex attitude benchmark's recordings without magnetic "
+                    f"disturbance, github.com/tyrex-team/benchmarks-attitude-smartphones, in this project's CSV "
+                    f"layout t,gx,gy,gz,ax,ay,az,qw,qx,qy,qz,gt_x,gt_y as .csv.gz)")
     rec = read_raw_recording(files[0])
     assert rec.kind == "csv" and rec.malformed_rows == 0 and rec.has_gt and len(rec) > 10_000
     assert abs(1.0 / np.median(np.diff(rec.t)) - rate) < 2.0

@@ -90,7 +90,11 @@ def _android_walk_csv(path, dest, seconds_unit):
     return write_recording_csv(dest, t, gyr, acc, np.column_stack([w, xyz]))
 
 
-@pytest.mark.skipif(not REAL_DATA.is_dir(), reason="real phone recordings not present")
+@pytest.mark.skipif(not REAL_DATA.is_dir(), reason=f"real phone walks not present ({REAL_DATA}): put the Indoor "
+                                                   f"Location Competition 2.0 sample data there, as "
+                                                   f"site1/<floor>/<walk>.txt.gz "
+                                                   f"(github.com/location-competition/indoor-location-competition-20, "
+                                                   f"data/site1/<floor>/path_data_files/*.txt, each gzipped)")
 def test_real_android_walk_in_ms_then_in_seconds(tmp_path, model, capsys):
     walk_file = sorted(REAL_DATA.glob("*/*/*.txt.gz"))[0]
     ms = _android_walk_csv(walk_file, tmp_path / "ms.csv", seconds_unit=False)
