@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 import pytest
-from test_export import SMALL, small_export
+from test_export import SMALL, planar_int8_unexcluded, small_export
 
 from tinyio_export.export.manifest import load_reference
 from tinyio_export.onnx_file import build_metadata, read_metadata
@@ -22,11 +22,6 @@ from tinyio_export.quantize import (
     search_fp16,
 )
 from tinyio_export.util.runners import onnxruntime_runner
-
-# issue 24: on this machine (a clean clone, 2026-12-21) the int8 search of the small random model keeps nodes in float,
-# at 7f85b82 too; the search picks its activation type by timing, so its file is not one per checkpoint. Remove
-# this mark once int8 is deterministic.
-INT8_SEARCH_UNSTABLE = pytest.mark.xfail(reason="issue 24: the int8 search's choice depends on timing", strict=False)
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +98,7 @@ def test_greedy_exclusion_meets_the_criterion(setup):
     scores = [r["score_db"] for r in report["per_layer_errors"]]
     assert 0 < len(scores) <= 10 and scores == sorted(scores)
     assert [m["method"] for m in report["methods"]] == ["MinMax", "Entropy", "Percentile"]
-    assert report["activation_type"] == min(("QUInt8", "QInt8"), key=lambda t: report["latency_ms"][t])
+    assert report["activation_type"] == "QUInt8" and set(report["latency_ms"]) == {"fp32", "QUInt8"}
     assert read_metadata(onnx.load(str(out)))["tinyio.precision"] == "int8"
     x, y = load_reference(setup["out"])
     assert np.abs(onnxruntime_runner(out)(x) - y).max() < 0.05
@@ -296,14 +291,13 @@ def test_fp16_search_keeps_leading_layers_in_float_until_the_bound_is_met(setup)
     assert np.abs(onnxruntime_runner(out)(x) - y).max() == pytest.approx(hard["max_abs"], rel=1e-6)
 
 
-@INT8_SEARCH_UNSTABLE
 def test_the_raw_imu_input_is_never_quantized():
     """One uint8 scale for gyro (rad/s) and accel (m/s^2) wrecks the gyro: the input's readers (the Slices of
     the per-sensor stem) stay float, and each sensor's slice is quantized on its own, much finer for the gyro."""
     from onnx import numpy_helper
 
     *_, out, manifest = small_export()
-    int8 = onnx.load(str(out / "tinyio.int8.onnx"))
+    int8 = onnx.load(str(planar_int8_unexcluded()))
     views, raw = {"Unsqueeze", "Squeeze", "Reshape", "Flatten", "Identity"}, {"imu"}
     for node in int8.graph.node:  # the CPU graph form unsqueezes the input before the stem conv
         if node.op_type in views and node.input[0] in raw:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..data.check_windows import WINDOW_STEP, NoUsableWindows, select_windows
+from ..data.check_windows import WINDOW_STEP, NoUsableWindows, crop_sequences, select_windows
 from ..quantize import calibration_windows, default_ate_fn, quantize_int8
 from ..util.runners import load_runner
-from ..verify_rules import INT8_ATE_CHANGE_PCT, int8_error_figures
+from ..verify_rules import INT8_ATE_CHANGE_PCT, int8_error_figures, trajectory_seconds_for
 from .errors import CheckFailed, ExportInputError
 from .inputs import heldout_folder, load_sequences_for
 from .manifest import max_diffs
@@ -36,7 +36,9 @@ def write_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
     window = ctx.deploy.config.window
     basis = [calib]
     held_seqs = load_sequences_for(heldout_folder(opts.heldout_dir), "held-out")
-    ate_fn = opts.ate_fn or default_ate_fn(held_seqs, window, WINDOW_STEP)
+    # the ATE on the crops verify judges an int8 file's trajectories on by default (verify_rules): one basis
+    ate_fn = opts.ate_fn or default_ate_fn(crop_sequences(held_seqs, trajectory_seconds_for("int8"), window), window,
+                                             WINDOW_STEP)
     if held_seqs:  # the bound must cover the data verify will check, whoever judges the ATE
         basis.append(calibration_windows(held_seqs, window, WINDOW_STEP, 512))
     # quantized from the CPU form made for it (export.cpu_form): DPAA in 2-D, one stem conv per sensor
@@ -50,8 +52,12 @@ def write_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
     report["calibration_data"] = str(opts.calib_path) if opts.calib_path else None
     ctx.keep(INT8_SOURCE_KEY, ctx.work / "int8" / "pre.onnx")  # the float graph verify reads the int8 file against
     if not report["criterion"]["met"]:
+        if "reason" in report["criterion"]:
+            raise CheckFailed(f"int8: the criterion is {report['criterion']['reason']}", quantization=report)
         raise CheckFailed(f"int8: ATE {report['int8_ate']:.4f} m is {report['ate_change_pct']:+.2f} % from the "
-                          f"float model's {report['float_ate']:.4f} m (limit +{INT8_ATE_CHANGE_PCT:g} %) even with "
+                          f"float model's {report['float_ate']:.4f} m (limit +-{INT8_ATE_CHANGE_PCT:g} %, with the "
+                          "per-window error under the search's margin of the ceilings) or the per-window error is "
+                          f"over that margin, even with "
                           f"{len(report['excluded_nodes'])} node(s) kept in float", quantization=report)
     check, tolerance = measured_tolerance(ctx, np.concatenate(basis), held_seqs, report["ate_change_pct"])
     return {"check": check, "tolerance": tolerance, "opset": report.pop("opset", None), "quantization": report,

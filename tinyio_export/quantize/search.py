@@ -1,4 +1,4 @@
-"""The int8 search: activation type by latency, calibration method by ATE, then the worst layers kept in float
+"""The int8 search: activation type fixed (QUInt8), calibration method by ATE, then the worst layers kept in float
 until the ATE and the per-window error are within the criterion (see the package's docstring)."""
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from .latency import compare_latency
 from .qdq import ACTIVATION_TYPES, METHODS, always_float_nodes, pre_process, quantize_qdq
 from .sqnr import per_layer_errors, quantized_node_names
 
+WEIGHT_OPS = ("Conv", "ConvTranspose", "MatMul", "Gemm")
 EXCLUSION_STEPS = (1, 2, 3, 4, 6, 8, 11, 16, 22, 32, 45, 64, 90, 128)
 
 
@@ -81,16 +82,17 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
         raise ValueError("no calibration windows")
     pre = pre_process(float_path, workdir / "pre.onnx")
 
-    # 2. activation type, by latency
-    candidates = {}
-    for act in activation_types:
-        candidates[act] = quantize_qdq(pre, workdir / f"int8-{act}-MinMax.onnx", windows, activation_type=act,
-                                       method="MinMax", cache_dir=workdir)
+    # 2. activation type: fixed, not the fastest measured. A choice by timing wrote another file on a busy machine
+    # (deploy and export of one checkpoint must agree); QUInt8 is ONNX Runtime's U8S8, its fast path on x86-64 and
+    # ARM64 CPUs. Its latency beside fp32 goes into the report.
+    act_type = activation_types[0]
+    candidates = {act_type: quantize_qdq(pre, workdir / f"int8-{act_type}-MinMax.onnx", windows,
+                                         activation_type=act_type, method="MinMax", cache_dir=workdir)}
     reference_path = Path(reference_path) if reference_path is not None else float_path
     latency = compare_latency({"fp32": reference_path, **candidates}, runs=latency_runs,
                               window=windows.shape[2], channels=windows.shape[1])
-    act_type = min(activation_types, key=lambda a: latency[a]["median_ms"])
-    say(f"activation type {act_type}: " + ", ".join(f"{k} {v['median_ms']:.2f} ms" for k, v in latency.items()))
+    say(f"activation type {act_type} (fixed); latency: "
+        + ", ".join(f"{k} {v['median_ms']:.2f} ms" for k, v in latency.items()))
 
     # 3. calibration method, by ATE: verify's rules are two-sided (a quantized file that moves the trajectory a
     # lot either way is not the same model), and bound the per-window tensor error, so the search meets both
@@ -130,14 +132,19 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
         steps.append({"excluded": count, "ate": current_ate, "ate_change_pct": change_pct(current_ate, float_ate)})
         say(f"{count} node(s) in float: ATE {current_ate:.4f} m ({steps[-1]['ate_change_pct']:+.2f} %)")
     met = meets(current, current_ate)
+    model = onnx.load(str(current))
+    quantized = quantized_node_names(model)
+    int8_weight_ops = [n.name for n in model.graph.node if n.op_type in WEIGHT_OPS and n.name in quantized]
+    if met and not int8_weight_ops:  # every conv kept in float: the file would be an fp32 model named int8
+        met = False
     report: dict[str, Any] = {
         "format": "QDQ", "weight_type": "QInt8", "per_channel": True, "reduce_range": False,
         "activation_type": act_type,
-        "activation_type_choice": (f"{act_type} activations measured fastest here (batch 1, 1 thread, "
-                                   f"{latency[act_type]['runs']} runs, median)"),
+        "activation_type_choice": (f"{act_type} activations, fixed (the first of {list(activation_types)}), "
+                                   "not chosen by timing, so every export of a checkpoint writes the same file"),
         "latency_ms": {k: round(v["median_ms"], 4) for k, v in latency.items()},
         "latency": latency,
-        "speedup_vs_fp32": {a: latency["fp32"]["median_ms"] / latency[a]["median_ms"] for a in activation_types},
+        "speedup_vs_fp32": {act_type: latency["fp32"]["median_ms"] / latency[act_type]["median_ms"]},
         "calibration_method": method,
         "calibration_windows": int(len(windows)),
         "methods": [{k: v for k, v in t.items() if k not in ("path", "sha256")} for t in tried],
@@ -155,9 +162,10 @@ def quantize_int8(float_path: Path, out_path: Path, windows: np.ndarray, *, ate_
             f"measured on {len(debug_x)} calibration windows, before any exclusion"),
         "quantized_nodes": None,
     }
+    if not int8_weight_ops:
+        report["criterion"]["reason"] = "met only with every weight-bearing node in float: not an int8 model"
     if met:
-        model = onnx.load(str(current))
-        report["quantized_nodes"] = len(quantized_node_names(model))
+        report["quantized_nodes"] = len(quantized)
         report["opset"] = opset_of(model)
         finish_onnx(model, out_path, metadata, opset=opset_of(model))
     return report
