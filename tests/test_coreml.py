@@ -369,6 +369,6 @@ def test_the_packages_run_on_macos(exported):  # pragma: no cover - macOS
     x = np.random.default_rng(0).normal(size=(4, 6, 200)).astype(np.float32)
     with torch.no_grad():
         want = model(torch.from_numpy(x)).numpy()
-    for name, tol in (("coreml", 1e-4), ("coreml-fp16", 1e-2)):
+    for name, tol in (("coreml", 1e-4), ("coreml-fp16", 2e-2)):
         got = load_runner(_entry(manifest, name), out)(x)
         assert got.shape == (4, 2) and np.abs(got - want).max() <= tol

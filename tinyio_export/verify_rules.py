@@ -27,6 +27,18 @@ from tinyio_runtime.rules import INT8_SPEED_FRACTIONS, MIN_TYPICAL_SPEED, PRECIS
 GATED_KEYS = ("max_abs", "p50_abs", "p90_abs", "ate_change_pct")  # manifest tolerance keys verify reads
 FIXED = {p: {"max_abs": rules.FIXED_MAX_ABS[p], "ate_change_pct": rules.ATE_CHANGE_PCT[p]} for p in rules.FIXED_MAX_ABS}
 INT8_ATE_CHANGE_PCT = rules.ATE_CHANGE_PCT["int8"]
+# The trajectory check's data: `TRAJECTORY_SECONDS` of the check sequences per artifact (verify's default), and
+# `INT8_TRAJECTORY_FACTOR` x that for an int8 file. A faithful int8 file's per-window error is noise of about a
+# tenth of the speed (docs/export.md); its ATE change on 180 s (four 45 s crops) swings with the crops (the
+# bundled checkpoint's int8: +7.5 % on them, +1.8 % on the whole 720 s held-out split), so int8 is judged on
+# four times the data, and the export's int8 criterion on the same crops (`export.int8`).
+TRAJECTORY_SECONDS = 180.0
+INT8_TRAJECTORY_FACTOR = 4
+
+
+def trajectory_seconds_for(precision: str, seconds: float = TRAJECTORY_SECONDS) -> float:
+    """Seconds of check data the trajectory check of a `precision` file runs on, given verify's `seconds`."""
+    return seconds * (INT8_TRAJECTORY_FACTOR if precision == "int8" else 1)
 
 
 def tolerance_problems(tolerance: Any) -> list[str]:

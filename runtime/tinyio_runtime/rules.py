@@ -4,7 +4,12 @@ verify applies them to every exported artifact (`tinyio_export.verify_rules` bui
 `tinyio_runtime.conformance` caps a kit's tolerances at them: a kit is written into the export folder, so its
 numbers are claims that may only make a bound tighter, never looser (a kit edited to 1e9 still judges by these).
 
-* fp32: max |dv| <= 1e-4 m/s, |dATE| <= 0.1 %; fp16: 1e-2 m/s, 1 %;
+* fp32: max |dv| <= 1e-4 m/s, |dATE| <= 0.1 %; fp16: 2e-2 m/s, 1 %. fp16's bound follows from half precision's
+  arithmetic, not from a wish: a model's fp16 error is about its float32-vs-float64 error x 2^13 (the ratio of
+  the two unit roundoffs); the bundled checkpoint's is 1.7e-6 m/s in float32, and its all-fp16 file's largest
+  error over 9000 real windows is 0.0165 m/s (0.0137-0.0209 with any layers kept in float32; 1e-2, the earlier
+  bound, was exceeded on about 0.3 % of real windows, so a gate drawing fresh windows failed it at random);
+  2e-2 is about 1.7 % of a walking speed, and another checkpoint's file is off by 0.05 m/s and more;
 * int8: the per-window error e = max over (vx, vy) of |dv|: median <= 5 %, p90 <= 10 %, max <= 100 % of the
   typical speed s (the median |v_ref| of the windows, at least 0.1 m/s); |dATE| <= 5 %;
 * the streaming contract's estimate interval: 10 samples at 200 Hz (a position may drift by the velocity bound
@@ -18,7 +23,7 @@ from typing import Any, Dict
 import numpy as np
 
 PRECISIONS = ("fp32", "fp16", "int8")
-FIXED_MAX_ABS: Dict[str, float] = {"fp32": 1e-4, "fp16": 1e-2}  # m/s, on real windows
+FIXED_MAX_ABS: Dict[str, float] = {"fp32": 1e-4, "fp16": 2e-2}  # m/s, on real windows
 ATE_CHANGE_PCT: Dict[str, float] = {"fp32": 0.1, "fp16": 1.0, "int8": 5.0}  # either way
 INT8_SPEED_FRACTIONS: Dict[str, float] = {"p50_abs": 0.05, "p90_abs": 0.10, "max_abs": 1.0}
 MIN_TYPICAL_SPEED = 0.1  # m/s: windows of a phone at rest still get a usable scale

@@ -9,6 +9,7 @@ from ..checkpoint import load_checkpoint
 from ..export.formats import DEFAULT_REQUIRED
 from ..util.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
 from ..verify import VerifyInputError, verify
+from ..verify_rules import INT8_TRAJECTORY_FACTOR, TRAJECTORY_SECONDS
 from ..writes import atomic_write_text, refuse_overlaps
 from .args import add_window_argument, finite_float, int_at_least, output_file
 
@@ -72,8 +73,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seconds",
         type=finite_float(0.0, inclusive_low=True),
-        default=180.0,
-        help="seconds of data per artifact in the trajectory check",
+        default=TRAJECTORY_SECONDS,
+        help=f"seconds of data per artifact in the trajectory check (default {TRAJECTORY_SECONDS:g}; an int8 file "
+             f"gets {INT8_TRAJECTORY_FACTOR} x as much: its error is noise)",
     )
     p.add_argument(
         "--threads", type=int_at_least(1, 1024), default=1, help="torch threads (1 is fastest on a shared 2-core CPU)"

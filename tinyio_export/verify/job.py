@@ -29,7 +29,7 @@ from ..util.files import artifact_exists
 from ..util.mlpackage import reference_weights
 from ..util.runners import cannot_run_here, load_runner
 from ..util.runs import run_torch
-from ..verify_rules import typical_speed
+from ..verify_rules import TRAJECTORY_SECONDS, trajectory_seconds_for, typical_speed
 from .checks import (
     Recorder,
     batch_check,
@@ -88,7 +88,8 @@ def load_check_sequences(data: Any) -> tuple[list[Any], str]:
 
 def verify(
     ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any = None, budget: Any = None,
-    windows: int = 256, seed: int = 0, trajectory_seconds: float = 180.0, names: Iterable[str] | None = None,
+    windows: int = 256, seed: int = 0, trajectory_seconds: float = TRAJECTORY_SECONDS,
+    names: Iterable[str] | None = None,
     threads: int | None = 1, progress: bool = False, require: Iterable[str] | str | None = None,
     fresh_seed: int | None = None,
 ) -> VerifyReport:
@@ -97,7 +98,8 @@ def verify(
     `ckpt`: a checkpoint path or a loaded `Checkpoint`. `data`: a folder of RoNIN-layout sequences or a
     list of loaded sequences (default: the bundled synthetic held-out split). `budget`: a budget TOML
     (default: models/<arch>/budget.toml), or False to skip the budget check. `windows`: real windows in
-    the tensor check; `trajectory_seconds`: data per artifact for the trajectory check; `names`: only these
+    the tensor check; `trajectory_seconds`: data per artifact for the trajectory check (an int8 file gets
+    `verify_rules.INT8_TRAJECTORY_FACTOR` times it: its error is noise); `names`: only these
     artifacts; `threads`: torch threads meanwhile (1, the fastest on a shared CPU; None leaves torch's
     setting; ONNX Runtime sessions use one thread); `require`: formats the manifest must hold (names or a
     comma list; default `names` if given, else DEFAULT_REQUIRED: every format the exporter always writes);
@@ -127,6 +129,7 @@ class CheckInputs:
     x_edge: np.ndarray
     edge_names: list[str]
     sequences: list[Any]  # the trajectory check's crops
+    int8_sequences: list[Any]  # the same for int8 files: longer (verify_rules.trajectory_seconds_for)
     window: int
     info: dict[str, Any]
     x_fresh: np.ndarray | None = None  # drawn for this run: real windows at random starts, a phone lying still,
@@ -165,11 +168,13 @@ def pick_inputs(data: Any, config: Any, windows: int, seed: int, trajectory_seco
         raise VerifyInputError(str(exc)) from None
     edge_names, x_edge = edge_case_windows(window, config.in_channels)
     crops = crop_sequences(sequences, trajectory_seconds, window)
+    int8_crops = crop_sequences(sequences, trajectory_seconds_for("int8", trajectory_seconds), window)
     info.update({"data": data_label, "edge_cases": edge_names,
                  "trajectory_sequences": [{"sequence": s.name, "frames": int(s.n_frames),
                                            "seconds": round(float(s.duration), 2)} for s in crops],
-                 "trajectory_seconds": round(sum(float(s.duration) for s in crops), 2)})
-    inputs = CheckInputs(x_real, x_edge, edge_names, crops, window, info)
+                 "trajectory_seconds": round(sum(float(s.duration) for s in crops), 2),
+                 "int8_trajectory_seconds": round(sum(float(s.duration) for s in int8_crops), 2)})
+    inputs = CheckInputs(x_real, x_edge, edge_names, crops, int8_crops, window, info)
     if fresh_seed is not None:
         x, kinds = fresh_windows(sequences, window, config.in_channels, fresh_seed)
         inputs.x_fresh = np.concatenate([x, x_edge]).astype(np.float32)
@@ -209,13 +214,15 @@ def reference_outputs(model: Any, form: str, inputs: CheckInputs) -> tuple[dict,
 def artifact_result(entry: Mapping[str, Any], directory: Path, config: Any, manifest: Mapping[str, Any],
                     inputs: CheckInputs, ref: dict, ref_traj: dict,
                     weights: Callable[[], Mapping[str, Any]] | None = None,
-                    made: FreshExport | None = None) -> ArtifactResult:
+                    made: FreshExport | None = None,
+                    int8_traj: Callable[[], dict] | None = None) -> ArtifactResult:
     """Every check of one manifest entry: file, contents, structure, then (when it runs here) tensors, batches and
     trajectories.
 
     `weights()`: the deploy model's conv/linear tensors, for the contents of files whose weights can be read
     but not run here (Core ML packages off macOS); `made`: the fresh exports the structure is compared with (and
-    the metadata the exporter writes)."""
+    the metadata the exporter writes); `int8_traj()`: the checkpoint model's trajectories on `inputs.int8_sequences`
+    (computed once, when the first int8 file needs them)."""
     res = ArtifactResult(name=entry["name"], format=entry["format"], precision=entry["precision"],
                          runtime=entry["runtime"], path=entry["path"], size_bytes=entry.get("size_bytes"))
     res.checks.append(timed(lambda: file_check(entry, directory)))
@@ -250,8 +257,11 @@ def artifact_result(entry: Mapping[str, Any], directory: Path, config: Any, mani
         res.checks.append(timed(lambda: guarded("batches", lambda: batch_check(
             entry, runner, inputs.x_fresh, inputs.fresh_kinds, ref["fresh32"], BATCH_SIZES,
             typical_speed(ref["real32"])))))
+    sequences, reference = inputs.sequences, ref_traj
+    if entry["precision"] == "int8" and int8_traj is not None:
+        sequences, reference = inputs.int8_sequences, int8_traj()
     res.checks.append(timed(lambda: guarded("trajectories", lambda: trajectory_check(
-        entry, runner, inputs.sequences, ref_traj, inputs.window))))
+        entry, runner, sequences, reference, inputs.window))))
     return res
 
 
@@ -339,6 +349,18 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
             deploy_weights.update(reference_weights(ckpt.deploy_model()))
         return deploy_weights
 
+    int8_ref: dict[str, Any] = {}
+
+    def int8_traj() -> dict:  # the reference on int8's longer crops, once, when the first int8 file needs it
+        if not int8_ref:
+            if [s.n_frames for s in inputs.int8_sequences] == [s.n_frames for s in inputs.sequences]:
+                int8_ref.update(ref_traj)  # the data holds no more than the short crops
+            else:
+                recorder = Recorder(torch_predictor(model))
+                int8_ref.update(evaluate_sequences(recorder, inputs.int8_sequences, inputs.window, WINDOW_STEP))
+                int8_ref["velocities"] = recorder.all()
+        return int8_ref
+
     calibration = calibration_for(manifest, config)
     made = FreshExport(ckpt, *regenerated_reference(ckpt, manifest, calibration))
     try:
@@ -346,7 +368,8 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
             if wanted is not None and entry["name"] not in wanted:
                 continue
             with step(f"{entry['name']} ({entry['format']}, {entry['precision']}, {entry['runtime']})", quiet) as note:
-                res = artifact_result(entry, directory, config, manifest, inputs, ref, ref_traj, weights, made)
+                res = artifact_result(entry, directory, config, manifest, inputs, ref, ref_traj, weights, made,
+                                      int8_traj)
                 note["detail"] = (
                     "ok" if res.passed else "FAILED: " + "; ".join(c.name for c in res.checks if c.status == "failed")
                 )

@@ -75,8 +75,9 @@ def _header_lines(report: Any) -> list[str]:
         f"checkpoint: {report.source.message}",
         f"tensors: {inp['windows']} real windows from {inp['data']} + {len(inp.get('edge_cases', []))} edge cases; "
         f"max |dv| in m/s vs the float32 reference, 'vs fp64' vs the float64 reference",
-        f"trajectories: {inp.get('trajectory_seconds', 0):.0f} s of {len(traj)} sequences, RoNIN reconstruction; "
-        "ΔATE = change of the mean ATE vs the reference",
+        f"trajectories: {inp.get('trajectory_seconds', 0):.0f} s of {len(traj)} sequences "
+        f"(int8 files: {inp.get('int8_trajectory_seconds', inp.get('trajectory_seconds', 0)):.0f} s), RoNIN "
+        "reconstruction; ΔATE = change of the mean ATE vs the reference",
     ] + _fresh_lines(inp)
 
 
