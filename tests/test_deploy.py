@@ -102,3 +102,18 @@ def test_an_rresnet_deploy_writes_and_reports_rresnet_files(deployed, capsys):
     assert not [n for n in files if n.startswith("tinyio")], files
     markdown = (out / "report.md").read_text()
     assert "rresnet.onnx" in markdown and "rresnet.int8.onnx" in markdown and "tinyio.onnx" not in markdown
+
+
+def test_the_terminal_tables_define_their_terms_and_name_each_pick_once():
+    from tinyio_export.report import ARTIFACT_TERMS, format_terminal
+
+    report = {"artifacts": [{"name": "fp16", "path": "tinyio.fp16.onnx", "precision": "fp16", "latency_ms": 2.5,
+                             "chunk_ms_per_window": 0.4, "realtime_factor": 20.0, "verdict": "pass"}],
+              "pick": {"fp16": "fp16 (onnxruntime, 2.50 ms)"}, "budget_notes": "FLOPs thop-style."}
+    text = format_terminal(report)
+    assert "fp16 fp16" not in text and "fp16: fp16 (onnxruntime, 2.50 ms)" in text
+    flat = " ".join(text.split())
+    for term in ARTIFACT_TERMS:  # every column that is not self-evident is defined under the table
+        assert " ".join(term.split()) in flat
+    assert flat.count("2.50") == 2  # the row and the pick: one latency figure for the artifact
+    assert "FLOPs thop-style." in text

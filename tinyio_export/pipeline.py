@@ -22,7 +22,7 @@ from tinyio_runtime.ronin import list_sequences, load_sequences
 
 from .budget import load_budget
 from .checkpoint import load_checkpoint
-from .console import step
+from .console import captured, step
 from .data.bundled import bundled_sequences_dir
 from .data.check_windows import WINDOW_STEP, crop_sequences
 from .evaluate import predict_trajectory, torch_predictor
@@ -190,9 +190,10 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
         note["detail"] = f"{len(manifest['artifacts'])} artifacts, {len(manifest.get('failed', []))} failed"
     done(note, "export + quantize")
 
-    with step("verify every artifact (tensors, trajectories, budget)") as note:
+    with step("verify every artifact (tensors, trajectories, budget)") as note, captured("verify"):
+        # one line per artifact checked (its progress); the runtimes' own logs (XNNPACK, LiteRT) captured
         report = verify(ckpt, out, data=check_sequences, trajectory_seconds=check_seconds * len(check_sequences),
-                        threads=1, require=formats)
+                        threads=1, require=formats, progress=True)
         note["detail"] = "passed" if report.passed else f"{len(report.failures())} failures"
     done(note, "verify")
 
@@ -299,9 +300,8 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
             f"through tinyio_runtime (ONNX Runtime artifacts) or step time / latency (others)."
         ),
         "pick": pick_per_precision(rows),
-        "artifact_notes": "latency: median, batch 1, one thread, each artifact in its own runtime, timed in "
-                          "interleaved rounds. Fastest passing artifact per precision on this machine: "
-                          + (", ".join(f"{p} {name}" for p, name in pick_per_precision(rows).items()) or "none")
+        "artifact_notes": "Fastest passing artifact per precision on this machine (latency column): "
+                          + ("; ".join(f"{p}: {name}" for p, name in pick_per_precision(rows).items()) or "none")
                           + " (benchmarks/bench_runtimes.py measures them further, beside R-ResNet).",
         "budget_notes": (
             "FLOPs thop-style, peak memory = weights + activation peak (docs/profiling.md); the paper's "

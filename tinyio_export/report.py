@@ -12,12 +12,25 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .console import table
+from .console import footnotes, table
 from .util.files import atomic_write
 from .writes import atomic_write_text
 
 ARTIFACT_HEADERS = ["format", "file", "size", "max |Δv| (m/s)", "ATE (m)", "RTE (m)", "PDE", "ΔATE",
                     "latency (ms)", "ms/window at 32", "real-time ×", "verdict"]
+# What the artifact table's columns mean: printed under it on the terminal and in report.md / report.html.
+ARTIFACT_TERMS = [
+    "max |Δv|: the largest velocity difference from the training-form model on verify's windows; ΔATE: the "
+    "change of the mean ATE against it. ATE / RTE / PDE: verify's offline RoNIN reconstruction of the held-out "
+    "sequences.",
+    "latency (ms): the one latency figure of this run per artifact: the median wall time of one call on one window "
+    "(batch 1), one thread, each artifact in its own runtime, timed in interleaved rounds in deploy's latency step. "
+    "Times printed by the export's precision searches only rank the candidates against each other.",
+    "ms/window at 32: a call on 32 windows at once (what the streaming reckoner runs when it catches up), divided "
+    "by 32.",
+    "real-time ×: seconds of IMU data processed per second of compute: measured by streaming the held-out "
+    "sequences through tinyio_runtime for ONNX Runtime artifacts, else the window step (0.05 s) / latency.",
+]
 BUDGET_HEADERS = ["model", "params", "paper", "ratio", "FLOPs (thop)", "paper", "ratio", "peak MB", "paper", "ratio"]
 
 
@@ -31,6 +44,13 @@ def _num(value: Any, fmt: str) -> str:
     return "-" if value is None or (isinstance(value, float) and not np.isfinite(value)) else format(value, fmt)
 
 
+def _times(value: Any) -> str:
+    """A real-time factor: whole numbers from 10 up, else 2 significant digits (0.36, not 0)."""
+    if value is None or (isinstance(value, float) and not np.isfinite(value)):
+        return "-"
+    return f"{value:.0f}" if value >= 10 else f"{value:.2g}"
+
+
 def artifact_rows(report: Mapping[str, Any]) -> list[list[str]]:
     """One row per artifact (the trained model's own row first, as the reference)."""
     rows = []
@@ -38,14 +58,14 @@ def artifact_rows(report: Mapping[str, Any]) -> list[list[str]]:
     if ref:
         rows.append(["train form (torch)", ref.get("path", "-"), _size(ref.get("size_bytes")), "reference",
                      _num(ref.get("ate"), ".3f"), _num(ref.get("rte"), ".3f"), _num(ref.get("pde"), ".4f"), "-",
-                     _num(ref.get("latency_ms"), ".2f"), "-", _num(ref.get("realtime_factor"), ".0f"), "-"])
+                     _num(ref.get("latency_ms"), ".2f"), "-", _times(ref.get("realtime_factor")), "-"])
     for a in report.get("artifacts", []):
         delta = a.get("ate_change_pct")
         rows.append([
             a["name"], a.get("path", "-"), _size(a.get("size_bytes")), _num(a.get("max_abs_diff"), ".1e"),
             _num(a.get("ate"), ".3f"), _num(a.get("rte"), ".3f"), _num(a.get("pde"), ".4f"),
             "-" if delta is None else f"{delta:+.2f} %", _num(a.get("latency_ms"), ".2f"),
-            _num(a.get("chunk_ms_per_window"), ".3f"), _num(a.get("realtime_factor"), ".0f"), a.get("verdict", "-"),
+            _num(a.get("chunk_ms_per_window"), ".3f"), _times(a.get("realtime_factor")), a.get("verdict", "-"),
         ])
     return rows
 
@@ -63,12 +83,20 @@ def budget_rows(report: Mapping[str, Any]) -> list[list[str]]:
     return rows
 
 
+def pick_line(report: Mapping[str, Any]) -> str:
+    """The fastest passing artifact of each precision, as one line ("" when none passed)."""
+    picks = report.get("pick") or {}
+    return ("fastest passing artifact per precision here (latency column): "
+            + "; ".join(f"{p}: {name}" for p, name in picks.items())) if picks else ""
+
+
 def format_terminal(report: Mapping[str, Any]) -> str:
     parts = [table(ARTIFACT_HEADERS, artifact_rows(report), align="ll" + "r" * 9 + "l")]
     if report.get("pick"):
-        parts.append("fastest per precision here (batch 1, one thread): "
-                     + ", ".join(f"{p} {name}" for p, name in report["pick"].items()))
-    parts += ["", table(BUDGET_HEADERS, budget_rows(report))]
+        parts.append(pick_line(report))
+    parts += [footnotes(ARTIFACT_TERMS), "", table(BUDGET_HEADERS, budget_rows(report))]
+    if report.get("budget_notes"):
+        parts.append(footnotes([report["budget_notes"]]))
     return "\n".join(parts)
 
 
@@ -178,6 +206,7 @@ def write_report(
     intro = report.get("summary", "")
     md = [f"# TinyIO deploy report: {verdict}", "", intro, "", "## Artifacts", "",
           _md_table(ARTIFACT_HEADERS, artifact_rows(report)), "", report.get("artifact_notes", ""), "",
+          *[f"- {term}" for term in ARTIFACT_TERMS], "",
           "## Budget beside the paper's Table I", "", _md_table(BUDGET_HEADERS, budget_rows(report)), "",
           report.get("budget_notes", ""), ""]
     for title, files in figures.items():
@@ -196,6 +225,7 @@ def write_report(
     body = [f"<h1>TinyIO deploy report: <span class='{verdict.lower()}'>{verdict}</span></h1>",
             f"<p>{html.escape(intro)}</p>", "<h2>Artifacts</h2>", _html_table(ARTIFACT_HEADERS, artifact_rows(report)),
             f"<p>{html.escape(report.get('artifact_notes', ''))}</p>",
+            "<ul>" + "".join(f"<li>{html.escape(term)}</li>" for term in ARTIFACT_TERMS) + "</ul>",
             "<h2>Budget beside the paper's Table I</h2>", _html_table(BUDGET_HEADERS, budget_rows(report)),
             f"<p>{html.escape(report.get('budget_notes', ''))}</p>"]
     for title, files in figures.items():

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+from .. import console
 from .._version import __version__
 from ..budget import BudgetError
 from ..checkpoint import CheckpointError
@@ -51,18 +52,39 @@ _UNUSABLE: tuple[type[BaseException], ...] = (
 )
 
 
+# The optional extras (pyproject.toml's optional-dependencies) and the formats each adds; without one its formats
+# are skipped, and named in the manifest's `skipped` (docs/export.md).
+EXTRAS = (
+    ("litert", "LiteRT (TensorFlow Lite) .tflite, fp32 and int8 (formats litert, litert-int8)"),
+    ("executorch", "ExecuTorch .pte with the XNNPACK delegate (format executorch)"),
+    ("coreml", "Core ML .mlpackage, fp32 and fp16 (coreml, coreml-fp16; run on macOS only)"),
+)
+EXTRAS_HELP = ("The base install writes ONNX, ORT, TorchScript, lite, mobile, int8 and fp16.\n"
+               "Optional formats need an extra, installed from the repository's root (without it,\n"
+               "they are skipped and named in manifest.json's `skipped`):\n" + "".join(
+                   f'  {what}:\n    pip install -c constraints.txt -e ".[{name}]"\n' for name, what in EXTRAS))
+# Commands that export or run the optional formats: they get the extras in their --help and `--verbose`.
+_FORMAT_COMMANDS = ("export", "deploy", "verify")
+
+
 def build_parser() -> OneLineParser:
     """The `tinyio-export` parser with every command of COMMANDS."""
     parser = OneLineParser(
         prog="tinyio-export",
         description="Export a trained TinyIO inertial-odometry network to phones, verify it, profile it.",
-        epilog="Exit codes: 0 ok, 1 a check failed, 2 unusable input.",
+        epilog=EXTRAS_HELP + "Exit codes: 0 ok, 1 a check failed, 2 unusable input.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for command in COMMANDS:
-        p = sub.add_parser(command.NAME, help=command.HELP, description=command.DESCRIPTION)
+        extra = command.NAME in _FORMAT_COMMANDS
+        p = sub.add_parser(command.NAME, help=command.HELP, description=command.DESCRIPTION,
+                           epilog=EXTRAS_HELP if extra else None)
         command.add_arguments(p)
+        if extra:
+            p.add_argument("--verbose", action="store_true",
+                           help="let the converters' own output (TensorFlow, absl, torch warnings) through instead "
+                                "of capturing it into a log file named on stderr")
         p.set_defaults(func=command.run)
     return parser
 
@@ -80,7 +102,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args))
+        # progress (bars, elapsed-time lines) is off under --json; --verbose lets third-party output through
+        with console.settings(progress=not getattr(args, "json", False), verbose=getattr(args, "verbose", False)):
+            return int(args.func(args))
     except _UNUSABLE as exc:
         print(f"tinyio-export: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_UNUSABLE

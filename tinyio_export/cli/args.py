@@ -14,8 +14,21 @@ from ..limits import MAX_WINDOW
 from ..util.errors import EXIT_UNUSABLE, UsageError
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's, but a text with line breaks (the extras and their install commands) keeps its lines."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        if "\n" in text:
+            return "".join(indent + line for line in text.splitlines(keepends=True))
+        return super()._fill_text(text, width, indent)
+
+
 class OneLineParser(argparse.ArgumentParser):
     """An argument parser whose errors are one line (`prog: error: ...`, exit 2), like every other refusal."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(EXIT_UNUSABLE, f"{self.prog}: error: {message} (see --help)\n")

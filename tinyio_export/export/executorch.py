@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .. import console
 from ..util.errors import ToolMissing
 from ..util.files import atomic_write
 from .mobile import to_mobile
@@ -21,11 +22,12 @@ from .step import ExportOptions, FormatContext
 def executorch_version() -> str:
     """The installed executorch version; raises ToolMissing when it cannot be imported."""
     try:
-        import executorch  # noqa: F401
+        with console.captured("importing executorch"):  # torchao's "Failed to load ... _C_mxfp8" and the like
+            import executorch  # noqa: F401
     except Exception as exc:  # ImportError, or a broken install
         raise ToolMissing(
             f"executorch is not installed ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}); "
-            "install it with `pip install executorch` (or the `executorch` extra) to write the .pte"
+            'install it with `pip install -c constraints.txt -e ".[executorch]"` to write the .pte'
         ) from None
     try:
         from importlib.metadata import version
@@ -58,7 +60,8 @@ def export_executorch(
 def write_executorch(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `executorch` format: the XNNPACK-delegated program of the 2-D graph (skipped when not installed)."""
     version = executorch_version()  # ToolMissing -> skipped
-    report = export_executorch(ctx.deploy, ctx.path("executorch"), ctx.ref_x)
-    check, tol = ctx.fixed_check("executorch")
+    with console.captured("executorch"):  # torch.export's FutureWarnings, XNNPACK's cpuinfo lines (fd 2)
+        report = export_executorch(ctx.deploy, ctx.path("executorch"), ctx.ref_x)
+        check, tol = ctx.fixed_check("executorch")
     return {"check": check, "tolerance": tol, "runtime_version": version, "executorch_export": report,
             "_detail": f"max diff {check['max_abs_diff']:.2g}"}

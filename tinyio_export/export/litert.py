@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .. import console
 from ..data.check_windows import WINDOW_STEP, crop_sequences
 from ..quantize import INT8_SEARCH_MARGIN, default_ate_fn
 from ..quantize.tflite import quantize_dynamic, tflite_layer_groups
@@ -57,8 +58,9 @@ ATE_LIMIT_PCT = INT8_SEARCH_MARGIN * INT8_ATE_CHANGE_PCT
 def litert_version() -> str:
     """'litert-torch X / ai-edge-litert Y'; raises ToolMissing when either cannot be imported."""
     try:
-        import ai_edge_litert.interpreter  # noqa: F401
-        import litert_torch  # noqa: F401
+        with console.captured("importing litert-torch"):  # TensorFlow's and torchao's import-time logs
+            import ai_edge_litert.interpreter  # noqa: F401
+            import litert_torch  # noqa: F401
     except Exception as exc:  # ImportError, or a broken install
         raise ToolMissing(f"litert-torch / ai-edge-litert are not installed ({first_line(exc)}); "
                           f"install them with `{INSTALL_HINT}` to write the .tflite files") from None
@@ -237,8 +239,9 @@ def _worst_ate(figures: Mapping[str, Any]) -> float:
 def write_litert(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `litert` format: the fp32 `.tflite` of the 2-D graph, batch 1 (skipped without the extra)."""
     version = litert_version()  # ToolMissing -> skipped
-    report = export_litert(ctx.deploy, ctx.path("litert"), ctx.ref_x, ctx.meta["fp32"])
-    check, tol = ctx.fixed_check("litert")
+    with console.captured("litert"):  # the converter's and TensorFlow's logs (fd 2 included)
+        report = export_litert(ctx.deploy, ctx.path("litert"), ctx.ref_x, ctx.meta["fp32"])
+        check, tol = ctx.fixed_check("litert")
     return {"check": check, "tolerance": tol, "runtime_version": version, "litert_export": report,
             "_detail": f"max diff {check['max_abs_diff']:.2g}, {report['convert_seconds']:.0f} s"}
 
@@ -246,6 +249,11 @@ def write_litert(ctx: FormatContext, opts: ExportOptions) -> dict:
 def write_litert_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
     """The `litert-int8` format: the fastest int8 candidate that meets the int8 criterion (module docstring)."""
     version = litert_version()
+    with console.captured("litert-int8"):  # the converter's, quantizer's and TensorFlow's logs (fd 2 included)
+        return _write_litert_int8(ctx, opts, version)
+
+
+def _write_litert_int8(ctx: FormatContext, opts: ExportOptions, version: str) -> dict:
     fp32 = ctx.built("litert")
     calib = opts.calib_windows
     if calib is None or len(calib) == 0:
@@ -271,7 +279,8 @@ def write_litert_int8(ctx: FormatContext, opts: ExportOptions) -> dict:
                               channels=ctx.deploy.config.in_channels)
     for name in paths:
         candidates[name]["latency"] = latency[name]
-        ctx.say(f"{name}: {latency[name]['median_ms']:.3f} ms (fp32 {latency['fp32']['median_ms']:.3f} ms)")
+        ctx.say(f"{name}: {latency[name]['median_ms']:.3f} ms beside fp32's {latency['fp32']['median_ms']:.3f} ms "
+                "(timed to choose between the candidates)")
     passing = [n for n in candidates if candidates[n]["meets"]]
     report = {"converter": version, "graph_form": "mobile (export.mobile.to_mobile)", "float_ate": float_ates,
               "ate_description": {b: getattr(fn, "description", "caller-supplied ate_fn") for b, fn in ate_fns.items()},
