@@ -39,7 +39,7 @@ def test_captured_output_is_one_summary_line_and_kept_in_a_log(tmp_path):
     assert err[0] == "before" and err[1] == "    our own progress line" and err[-1] == "after"
     summary = err[2]
     assert summary.startswith("    converter: third-party output captured, ")
-    assert "C++ log line(s)" in summary and "Python warning line(s)" in summary and "--verbose" in summary
+    assert "library log line(s)" in summary and "Python warning line(s)" in summary and "--verbose" in summary
     assert len(err) == 4  # nothing else: the empty capture says nothing
     assert "captured: 4" in proc.stdout
     log = next(line.split(": ", 1)[1] for line in proc.stdout.splitlines() if line.startswith("log:"))

@@ -31,6 +31,7 @@ _lock = threading.RLock()
 _settings: dict[str, Any] = {"progress": True, "verbose": False}
 _outer: TextIO | None = None  # where our own lines go while fds 1 and 2 are captured
 _inplace = False  # an in-place (carriage-return) line is shown and must be cleared before the next line
+_drawn = ""  # the in-place line shown
 _last_output = time.monotonic()
 _steps: list[tuple[str, float]] = []  # the running (non-quiet) steps, innermost last
 _bars: list["Progress"] = []  # the progress bars being drawn: a step with a bar needs no heartbeat
@@ -85,11 +86,13 @@ def _write(text: str) -> None:
 
 def _draw(line: str) -> None:
     """An in-place line (terminals only): redrawn over itself until the next `_write`."""
-    global _inplace, _last_output
+    global _inplace, _last_output, _drawn
     with _lock:
-        stream = _stream()
-        stream.write("\r" + line + "\033[K")
-        stream.flush()
+        if not (_inplace and line == _drawn):
+            stream = _stream()
+            stream.write("\r" + line + "\033[K")
+            stream.flush()
+            _drawn = line
         _inplace = True
         _last_output = time.monotonic()
 
@@ -251,7 +254,7 @@ def summarize(text: str) -> str:
     warnings_ = sum(bool(_PY_WARNING.search(line)) for line in lines)
     cpp = sum(bool(_CPP_LOG.match(line)) for line in lines)
     kinds = [f"{warnings_} Python warning line(s)" if warnings_ else "",
-             f"{cpp} C++ log line(s) (TensorFlow / absl / XNNPACK)" if cpp else "",
+             f"{cpp} library log line(s) (absl / glog / XNNPACK style)" if cpp else "",
              f"{len(lines) - warnings_ - cpp} other" if len(lines) - warnings_ - cpp else ""]
     return f"{len(lines)} line(s): " + ", ".join(k for k in kinds if k)
 

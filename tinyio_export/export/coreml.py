@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .. import console
 from ..onnx_file import INPUT_NAME, OUTPUT_NAME
 from ..util.errors import ToolMissing
 from ..util.files import atomic_write_dir
@@ -51,7 +52,9 @@ EXPECTED_OPS = frozenset({"add", "avg_pool", "cast", "concat", "conv", "linear",
 def coreml_version() -> str:
     """The installed coremltools version; raises ToolMissing when it cannot be imported."""
     try:
-        with quiet_coremltools():  # off macOS its import logs that the prediction binding is missing
+        # off macOS its import logs that the prediction binding is missing; torch's own logger (which keeps the
+        # stderr it started with) warns about torchao's enums: captured at the file-descriptor level
+        with console.captured("importing coremltools"), quiet_coremltools():
             import coremltools
     except Exception as exc:  # ImportError, or a broken install
         detail = str(exc).splitlines()[0] if str(exc) else ""
