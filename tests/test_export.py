@@ -86,6 +86,7 @@ def small_rresnet_export():
 
     root = Path(tempfile.mkdtemp(prefix="tinyio-export-rresnet-test-"))
     atexit.register(shutil.rmtree, root, True)
+    torch.manual_seed(0)  # one set of weights every session, so a failure can be reproduced
     model = RResNet(RResNetConfig(base_width=8, group_sizes=(1, 1), head_transition=4, head_fc=8))
     ckpt = save_checkpoint(root / "rresnet.pt", randomize_batchnorm(model, seed=1).eval())
     out = root / "out"

@@ -82,9 +82,13 @@ def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activat
     """One QDQ static quantization: per-channel QInt8 weights, `activation_type` activations, `method` calibration.
 
     Calibration ranges are cached per method in `cache_dir` (they do not depend on the activation type
-    or on the excluded nodes), so the search re-quantizes without re-calibrating.
+    or on the excluded nodes), so the search re-quantizes without re-calibrating. The nodes in
+    `nodes_to_exclude` keep float activations but get int8 weights (`weight_only`).
     """
+    import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+
+    from .weight_only import quantize_weights_only
 
     cache = (Path(cache_dir) / f"calibration-{method}.json") if cache_dir is not None else None
     with _quiet():
@@ -96,4 +100,8 @@ def quantize_qdq(pre_path: Path, out_path: Path, windows: np.ndarray, *, activat
             nodes_to_exclude=[*nodes_to_exclude, *always_float_nodes(pre_path)] or None,
             calibration_cache_path=cache,
         )
+    if nodes_to_exclude:
+        model = onnx.load(str(out_path))
+        if quantize_weights_only(model, nodes_to_exclude):
+            onnx.save(model, str(out_path))
     return out_path
