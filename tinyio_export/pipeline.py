@@ -20,16 +20,15 @@ from tinyio_runtime.io import read_recording
 from tinyio_runtime.replay import replay
 from tinyio_runtime.ronin import list_sequences, load_sequences
 
-from .budget import load_budget
+from .budget import load_budget, paper_notes
 from .checkpoint import load_checkpoint
 from .console import captured, step
 from .data.bundled import bundled_sequences_dir
-from .data.check_windows import WINDOW_STEP, crop_sequences
+from .data.check_windows import crop_sequences
 from .evaluate import predict_trajectory, torch_predictor
 from .export import export_artifacts
 from .nets import RResNet
 from .profile import profile_model
-from .quantize import default_ate_fn
 from .report import plot_cdf, plot_int8_layers, plot_trajectory, write_report
 from .util.runners import cannot_run_here, load_runner
 from .util.timing import interleaved_times
@@ -184,15 +183,18 @@ def _deploy(checkpoint: Any, out: Path, *, data: Any, calib: Any, formats: Seque
     check_sequences = [crop for seq in load_sequences(heldout)
                        for crop in crop_sequences([seq], check_seconds, ckpt.config.window)]
     with step("export every format (int8 calibrated and quantized inside)") as note:
+        # the export's own int8 criterion (no ate_fn of deploy's): `deploy` and `export` write the same int8 file
         manifest = export_artifacts(ckpt, out, formats=formats, calib_dir=calib, heldout_dir=heldout, force=True,
-                                    latency_runs=100,
-                                    ate_fn=default_ate_fn(check_sequences, ckpt.config.window, WINDOW_STEP))
+                                    latency_runs=100)
         note["detail"] = f"{len(manifest['artifacts'])} artifacts, {len(manifest.get('failed', []))} failed"
     done(note, "export + quantize")
 
     with step("verify every artifact (tensors, trajectories, budget)") as note, captured("verify"):
         # one line per artifact checked (its progress); the runtimes' own logs (XNNPACK, LiteRT) captured
-        report = verify(ckpt, out, data=check_sequences, trajectory_seconds=check_seconds * len(check_sequences),
+        # on the whole held-out sequences: the trajectory check crops the first `check_seconds` of each (the
+        # check sequences) and an int8 file's 4 x that (verify_rules), what its criterion was judged on
+        report = verify(ckpt, out, data=load_sequences(heldout),
+                        trajectory_seconds=check_seconds * len(check_sequences),
                         threads=1, require=formats, progress=True)
         note["detail"] = "passed" if report.passed else f"{len(report.failures())} failures"
     done(note, "verify")
@@ -303,9 +305,9 @@ def _assemble(ckpt, manifest, report, replays, latencies, ref_latency, step_seco
         "artifact_notes": "Fastest passing artifact per precision on this machine (latency column): "
                           + ("; ".join(f"{p}: {name}" for p, name in pick_per_precision(rows).items()) or "none")
                           + " (benchmarks/bench_runtimes.py measures them further, beside R-ResNet).",
-        "budget_notes": (
-            "FLOPs thop-style, peak memory = weights + activation peak (docs/profiling.md); the paper's "
-            "TinyIO_deploy FLOPs fit no layout with its parameter counts (docs/architecture.md)."
+        "budget_notes": " ".join(
+            ["ratio: ours / the paper's figure; FLOPs thop-style, peak memory = weights + activation peak "
+             "(docs/profiling.md)."] + paper_notes(ckpt.config.arch)
         ),
     }
 
