@@ -39,7 +39,7 @@ def kit(exported):
 
 def _expected_outputs(kit_dir, windows, precisions=PRECISIONS):
     """The port-output JSON a perfect port would write: the kit's own expected values."""
-    trajectories = {p: np.loadtxt(kit_dir / f"trajectory_{p}.csv", delimiter=",", skiprows=1).tolist()
+    trajectories = {p: np.loadtxt(kit_dir / f"trajectory_{p}.csv", delimiter=",", skiprows=1)[:, :3].tolist()
                     for p in precisions}
     return {"windows": {p: windows["outputs"][p]["velocity"] for p in precisions}, "trajectory": trajectories}
 
@@ -61,14 +61,23 @@ def test_every_export_writes_a_kit_the_manifest_hashes(exported, kit):
     on_disk = {p.relative_to(out).as_posix() for p in (out / "conformance").iterdir()}
     assert set(entry["files"]) == listed == on_disk and listed <= hashed
     assert {"conformance/windows.json", "conformance/stream_events.txt", "conformance/stream_samples.csv",
-            "conformance/trajectory_fp32.csv", "conformance/kit.json", "conformance/README.md"} <= on_disk
+            "conformance/trajectory_fp32.csv", "conformance/kit.json", "conformance/README.md",
+            "conformance/long_segment.json"} <= on_disk
+    assert sum((out / f).stat().st_size for f in on_disk) < 2_000_000  # small on disk: the long segment is a rule
     assert folder_result(manifest, out).checks[0].status == "passed"
     # tolerances: the project's fixed bounds for fp32/fp16; int8 the manifest entry's (or the project's cap)
     tol = index["windows"]["tolerance"]
-    assert tol["fp32"]["max_abs"] == 1e-4 and tol["fp16"]["max_abs"] == 1e-2
+    assert tol["fp32"]["max_abs"] == 1e-4 and 0 < tol["fp16"]["max_abs"] <= 2e-2
     int8 = next(a for a in manifest["artifacts"] if a["name"] == "int8")
     assert 0 < tol["int8"]["max_abs"] <= int8["tolerance"]["max_abs"]
     assert "verify_rules.py FIXED" in tol["fp32"]["source"] and "manifest entry" in tol["int8"]["source"]
+    for p in ("fp16", "int8"):  # fp16 and int8: at most twice the runtime noise measured on the very file
+        noise = tol[p]["runtime_noise"]
+        assert noise["windows"] > 300 and set(noise["configurations"]) == {
+            "each window alone", "2 threads", "optimisation off"}
+        for key in ("max_abs", "p50_abs", "p90_abs"):
+            if key in tol[p]:
+                assert tol[p][key] <= max(2.0 * noise["worst"][key], kit_writer.NOISE_FLOOR[p]) * 1.001
     assert windows["shape"] == [index["windows"]["count"], 6, index["model"]["window"]]
     assert index["windows"]["edge_cases"] == 8 and 16 <= index["windows"]["count"] <= 32
     for p in PRECISIONS:
@@ -100,13 +109,28 @@ def test_the_stream_has_its_own_clocks_a_gap_and_bad_samples(kit):
     assert np.diff(accel).max() > 1000  # the gap, > the reckoner's 0.5 s
     assert any("NaN" in fields for fields in lines)
     events = index["stream"]["events"]
-    assert events["reader_counts"]["malformed_lines"] == 2
+    assert events["reader_counts"]["malformed_lines"] == 3  # NaN, |xyz| > 1, an accelerometer line of 2 numbers
+    assert events["reader_counts"]["lines"]["TYPE_MAGNETIC_FIELD"] == 3  # other types: ignored, counted
     assert events["reckoner_stats_fp32"]["gaps"] == 1 and events["reckoner_stats_fp32"]["segments"] == 2
     stats = index["stream"]["samples"]["reckoner_stats"]["fp32"]
-    assert {k: stats[k] for k in ("dropped_nonfinite", "dropped_bad_quat", "dropped_time_repeat",
-                                  "dropped_time_backwards", "gaps")} == dict.fromkeys(
-        ["dropped_nonfinite", "dropped_bad_quat", "dropped_time_repeat", "dropped_time_backwards", "gaps"], 1)
+    assert {k: stats[k] for k in ("dropped_nonfinite", "dropped_out_of_range", "dropped_bad_quat",
+                                  "dropped_time_repeat", "dropped_time_backwards", "gaps")} == {
+        "dropped_nonfinite": 2, "dropped_out_of_range": 1, "dropped_bad_quat": 2, "dropped_time_repeat": 1,
+        "dropped_time_backwards": 1, "gaps": 1}
     assert stats["estimates"] == index["trajectory"]["fp32"]["rows"] > 200
+    # every fault inside the walk, where the model's output moves from window to window
+    rows = np.loadtxt(kit_dir / "trajectory_fp32.csv", delimiter=",", skiprows=1)
+    t0 = kit_writer.STREAM_EPOCH_MS / 1000.0
+    fault_times = [f["t"] for f in index["stream"]["samples"]["faults"]] + [
+        f["line_time_ms"] / 1000.0 for f in events["faults"] if f["line_time_ms"]]
+    assert min(fault_times) > t0 + 5.0
+    assert np.ptp(rows[rows[:, 0] > t0 + 5.0, 3]) > 10 * np.ptp(rows[rows[:, 0] < t0 + 3.0, 3])
+    # the long segment: one segment of about 10 minutes, built by a rule, hundreds of metres
+    long = json.loads((kit_dir / "long_segment.json").read_text())
+    assert long["counters"]["segments"] == 1 and long["counters"]["gaps"] == 0
+    assert long["seconds"] > 590 and long["rows"] == long["counters"]["windows"] > 11000
+    assert long["counters"]["dropped_time_repeat"] == long["repeats"]  # the bad samples come along
+    assert [c[0] for c in long["checkpoints"][:3]] == [0, 100, 200] and long["checkpoints"][-1][0] == long["rows"] - 1
 
 
 def test_the_kit_is_reproduced_by_the_runtime(kit):
@@ -127,7 +151,7 @@ def test_the_kit_is_reproduced_by_the_runtime(kit):
             np.testing.assert_array_equal(window, xs[int(name.split()[2])])
     # the trajectory: from the samples file offline, and from the events file streamed sample by sample
     fp32 = out / index["artifacts"]["fp32"]["file"]
-    expected = np.loadtxt(kit_dir / "trajectory_fp32.csv", delimiter=",", skiprows=1)
+    expected = np.loadtxt(kit_dir / "trajectory_fp32.csv", delimiter=",", skiprows=1)[:, :3]
     samples = read_recording(kit_dir / "stream_samples.csv")
     t_est, pos = reckon_offline(fp32, samples.t, samples.gyro, samples.accel, samples.game_rv)
     np.testing.assert_array_equal(np.column_stack([t_est, pos])[1:], expected)
@@ -173,7 +197,8 @@ def test_the_kits_own_outputs_conform(kit, tmp_path, capsys):
     (tmp_path / "windows.csv").write_text("\n".join(rows) + "\n")
     shutil.copy(kit_dir / "trajectory_fp32.csv", tmp_path / "traj.csv")
     traj16 = (kit_dir / "trajectory_fp16.csv").read_text().splitlines()
-    (tmp_path / "traj16.csv").write_text("\n".join(["precision,t,x,y"] + [f"fp16,{r}" for r in traj16[1:]]) + "\n")
+    (tmp_path / "traj16.csv").write_text("\n".join(["precision,t,x,y,vx,vy"] + [f"fp16,{r}" for r in traj16[1:]])
+                                         + "\n")
     code, text, _ = _check(capsys, kit_dir, tmp_path / "windows.csv", tmp_path / "traj.csv", tmp_path / "traj16.csv",
                            json_out=True)
     result = json.loads(text)
@@ -206,9 +231,10 @@ def test_a_wrong_window_output_names_the_first_differing_window(kit, tmp_path, c
     code, text, err = _check(capsys, kit_dir, tmp_path / "port.json")
     assert code == 1 and err == ""
     expected = windows["outputs"]["int8"]["velocity"][11][1]
-    assert f"DIFFERS: windows int8: window 11 ({windows['names'][11]}) vy: expected {expected:.9g}, " \
-           f"got {velocity[11, 1]:.9g}" in text
-    assert f"> tolerance {tol:.3g})" in text
+    assert f"DIFFERS: windows int8: window 11 ({windows['names'][11]}) vy: expected {expected!r}, " \
+           f"got {float(velocity[11, 1])!r}" in text
+    assert f"> tolerance {tol:.3g}) [2 of " in text  # both differences counted, the first named
+    assert "DIFFERS: windows int8: window 15" not in text
     code, text, _ = _check(capsys, kit_dir, tmp_path / "port.json", json_out=True)
     first = json.loads(text)["first_difference"]
     assert code == 1 and (first["section"], first["row"], first["column"], first["tolerance"]) == (
@@ -239,14 +265,15 @@ def test_edge_case_windows_are_judged_as_verify_judges_them(kit, tmp_path, capsy
 def test_a_wrong_trajectory_names_the_first_differing_row(kit, tmp_path, capsys):
     out, index, windows = kit
     kit_dir = out / "conformance"
-    expected = np.loadtxt(kit_dir / "trajectory_fp32.csv", delimiter=",", skiprows=1)
+    expected = np.loadtxt(kit_dir / "trajectory_fp32.csv", delimiter=",", skiprows=1)[:, :3]
     tol = trajectory_tolerances(index["trajectory"]["fp32"]["tolerance"], expected.shape[0])
     wrong = expected.copy()
     wrong[40:, 2] += 3 * tol[40:, 2]  # a port that integrated one velocity wrongly: every later row is off too
     (tmp_path / "traj.csv").write_text("t,x,y\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in wrong) + "\n")
     code, text, _ = _check(capsys, kit_dir, tmp_path / "traj.csv")
     assert code == 1
-    assert f"DIFFERS: trajectory fp32: row 40 (t={expected[40, 0]:.6f} s) y: expected {expected[40, 2]:.9g}" in text
+    t40, y40 = float(expected[40, 0]), float(expected[40, 2])
+    assert f"DIFFERS: trajectory fp32: row 40 (t={t40!r} s) y: expected {y40!r}" in text
     # a port that stamps estimates at the window's start instead of its end
     shifted = expected.copy()
     shifted[:, 0] -= (index["model"]["window"] - 1) / index["model"]["sample_rate_hz"]
@@ -257,7 +284,7 @@ def test_a_wrong_trajectory_names_the_first_differing_row(kit, tmp_path, capsys)
     (tmp_path / "short.json").write_text(json.dumps({"trajectory": {"fp32": expected[:-1].tolist()}}))
     code, text, _ = _check(capsys, kit_dir, tmp_path / "short.json")
     n = expected.shape[0]
-    assert code == 1 and f"row {n - 1} (t={expected[-1, 0]:.6f} s): expected a row, the port has none" in text
+    assert code == 1 and f"row {n - 1} (t={float(expected[-1, 0])!r} s): expected a row, the port has none" in text
     extra = np.vstack([expected, expected[-1] + [0.05, 0, 0]])
     (tmp_path / "long.json").write_text(json.dumps({"trajectory": {"fp32": extra.tolist()}}))
     code, text, _ = _check(capsys, kit_dir, tmp_path / "long.json")

@@ -1,6 +1,7 @@
 """tinyio_runtime.conformance: the port check on a small hand-made kit, without torch or tinyio_export."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -82,7 +83,7 @@ def test_identical_outputs_conform_and_wrong_ones_name_the_first_sample(kit, tmp
     wrong[1, 0] += 2e-4
     bad = _port(tmp_path, {"windows": {"fp32": wrong.tolist()}}, "bad.json")
     assert main(["check", str(bad), "--kit", str(kit)]) == 1
-    assert "windows fp32: window 1 (walk) vx: expected 1, got 1.0002 (|diff| 0.0002 > tolerance 0.0001)" \
+    assert "windows fp32: window 1 (walk) vx: expected 1.0, got 1.0002 (|diff| 0.0002 > tolerance 0.0001)" \
         in capsys.readouterr().out
     result = check_outputs(kit, [bad])
     assert not result.passed and result.to_dict()["first_difference"]["row"] == 1
@@ -122,3 +123,105 @@ def test_the_check_runs_without_torch_or_tinyio_export(kit, tmp_path):
                           "--kit", str(kit)], capture_output=True, text=True, timeout=120)
     assert run.returncode == 2 and run.stderr.strip().endswith("none.json: no such file")
     assert conformance.KIT_DIRNAME == "conformance"
+
+
+# ------------------------------------------------------------------------------------------ inputs, counters, long
+STEP_S = 0.05
+V5 = np.float32([[0.5, -0.25], [1.0, 0.125], [0.25, 0.5]])
+
+
+def _rows(v, t0=10.0):
+    """t, x, y, vx, vy rows: positions the float64 running sum of v x 0.05 (as a correct port integrates)."""
+    pos = np.cumsum(v.astype(np.float64) * STEP_S, axis=0)
+    return np.column_stack([t0 + STEP_S * np.arange(len(v)), pos, v.astype(np.float64)])
+
+
+@pytest.fixture
+def full_kit(tmp_path):
+    """A kit with everything the checker compares: windows with stream inputs, a trajectory with velocities, counters
+    and a long segment."""
+    d = tmp_path / "full"
+    d.mkdir()
+    rng = np.random.default_rng(0)
+    inputs = rng.normal(size=(3, 6, 4)).astype(np.float32)
+    (d / "windows.json").write_text(json.dumps({
+        "names": ["edge", "stream window 0", "stream window 2"], "edge_cases": 1, "stream_rows": [0, 2],
+        "inputs": inputs.tolist(), "outputs": {"fp32": {"velocity": V5.tolist(), "tolerance": {"max_abs": 1e-4}}}}))
+    rows = _rows(V5)
+    (d / "trajectory_fp32.csv").write_text("t,x,y,vx,vy\n" + "\n".join(",".join(map(repr, r)) for r in rows.tolist()))
+    long_v = np.float32(rng.uniform(0.5, 1.5, size=(400, 2)))
+    (d / "long_segment.json").write_text(json.dumps({
+        "rows": 400, "checkpoints": [[0, 10.0], [399, 10.0 + 399 * STEP_S]], "counters": {"windows": 400},
+        "windows": {"rows": [399], "outputs": {"fp32": [long_v[399].tolist()]}}, "inputs": [inputs[2].tolist()]}))
+    (d / "kit.json").write_text(json.dumps({
+        "schema": 1, "model": {"step": 10, "sample_rate_hz": 200}, "windows": {"file": "windows.json"},
+        "trajectory": {"fp32": {"file": "trajectory_fp32.csv", "tolerance": TRAJ_TOL}},
+        "stream": {"samples": {"counters": {"dropped_nonfinite": 2, "gaps": 1}}},
+        "long": {"file": "long_segment.json"}}))
+    return d, inputs, rows, long_v
+
+
+def test_rows_with_velocities_must_add_up_in_float64(full_kit, tmp_path):
+    d, _, rows, long_v = full_kit
+    assert check_outputs(d, [_port(tmp_path, {"trajectory": {"fp32": rows.tolist()},
+                                              "long": {"fp32": _rows(long_v).tolist()}})]).passed
+    float32 = _rows(long_v)
+    x = np.float32(0.0)
+    for i, v in enumerate(long_v[:, 0]):  # a port adding up positions in float32
+        x = np.float32(x + v * np.float32(STEP_S))
+        float32[i, 1] = x
+    result = check_outputs(d, [_port(tmp_path, {"long": {"fp32": float32.tolist()}})])
+    d0 = result.difference
+    assert (d0.section, d0.column) == ("long", "x = x_prev + vx * step / rate") and d0.count > 100
+    assert "t at checkpoints" in result.comparisons[0].margins  # the checkpoints were compared, and passed
+    short = check_outputs(d, [_port(tmp_path, {"long": {"fp32": _rows(long_v)[:-1].tolist()}})]).difference
+    assert (short.column, short.row) == ("rows", 399)
+
+
+def test_the_windows_a_port_builds_are_compared_value_by_value(full_kit, tmp_path):
+    d, inputs, _, _ = full_kit
+    one_ulp = np.nextafter(inputs[1], np.float32(np.inf)).astype(np.float64)  # float rounding: within
+    assert check_outputs(d, [_port(tmp_path, {"inputs": {"stream": {"0": one_ulp.tolist()}}})]).passed
+    off = inputs[2].astype(np.float64)
+    off[3, 1] += 1e-5
+    off[4, 2] -= 1e-3
+    result = check_outputs(d, [_port(tmp_path, {"inputs": {"stream": {"0": inputs[1].tolist(), "2": off.tolist()},
+                                                           "long": {"399": inputs[2].tolist()}}})])
+    (first,) = result.differences
+    assert (first.section, first.precision, first.row, first.column, first.count) == (
+        "inputs", "stream", 2, "channel 3 sample 1", 2)
+    assert "1 of 2 windows differ" in first.message()
+    for payload, message in (({"stream": {"1": inputs[1].tolist()}}, "no window for row 1 (it has rows 0, 2)"),
+                             ({"stream": {"0": inputs[1][:, :3].tolist()}}, "shape [6, 3], expected [6, 4]"),
+                             ({"phone": {}}, "expected \"stream\" or \"long\"")):
+        with pytest.raises(ConformanceInputError, match=re.escape(message)):
+            check_outputs(d, [_port(tmp_path, {"inputs": payload})])
+
+
+def test_counters_are_compared_exactly_and_named(full_kit, tmp_path):
+    d, _, _, _ = full_kit
+    assert check_outputs(d, [_port(tmp_path, {"counters": {"samples": {"gaps": 1}}})]).passed
+    result = check_outputs(d, [_port(tmp_path, {"counters": {"samples": {"gaps": 1, "dropped_nonfinite": 1}}})])
+    assert [x.message() for x in result.differences] == ["counters samples: dropped_nonfinite: expected 2, got 1"]
+    with pytest.raises(ConformanceInputError, match="unknown counter 'dropped_nan'"):
+        check_outputs(d, [_port(tmp_path, {"counters": {"samples": {"dropped_nan": 0}}})])
+    with pytest.raises(ConformanceInputError, match="is not an integer"):
+        check_outputs(d, [_port(tmp_path, {"counters": {"samples": {"gaps": 1.0}}})])
+
+
+def test_every_failing_check_is_listed_and_a_pass_shows_its_margins(full_kit, tmp_path, capsys):
+    d, _, rows, _ = full_kit
+    v = V5.astype(np.float64)
+    v[1, 0] += 3e-4
+    v[2, 1] += 2e-4
+    t = rows.copy()
+    t[:, 0] += 0.005  # every time stamp late
+    port = _port(tmp_path, {"windows": {"fp32": v.tolist()}, "trajectory": {"fp32": t.tolist()}})
+    assert main(["check", str(port), "--kit", str(d)]) == 1
+    out = capsys.readouterr().out
+    assert "DIFFERS: windows fp32: window 1 (stream window 0) vx: expected 1.0, got 1.0003" in out
+    assert "[2 of 6 values outside]" in out  # both windows counted, the first named
+    assert "DIFFERS: trajectory fp32: row 0 (t=10.0 s) t: expected 10.0, got 10.005" in out and "[3 of 3" in out
+    assert main(["check", str(_port(tmp_path, {"windows": {"fp32": V5.tolist()}}, "ok.json")), "--kit", str(d)]) == 0
+    out = capsys.readouterr().out
+    assert "windows fp32: 3 rows, conforms; vx/vy worst 0 (tolerance " in out and "CONFORMS to " in out
