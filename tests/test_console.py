@@ -108,3 +108,15 @@ def test_help_names_every_optional_extra_with_its_install_command(capsys):
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     for extra in extras:
         assert f'pip install -c constraints.txt -e ".[{extra}]"' in readme, extra
+
+
+def test_only_the_newest_logs_are_kept(tmp_path, monkeypatch):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for i in range(console.KEEP_LOGS + 5):
+        (logs / f"20260101-0000{i:02d}-1.log").write_text("old")
+    monkeypatch.setenv("TINYIO_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(console, "_log_path", None)
+    path = console.log_path()
+    kept = sorted(p.name for p in logs.glob("*.log"))
+    assert path.name in kept and len(kept) == console.KEEP_LOGS and "20260101-000000-1.log" not in kept

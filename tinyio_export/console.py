@@ -26,6 +26,7 @@ from typing import Any, Iterator, Sequence, TextIO
 
 HEARTBEAT_AFTER_S = 10.0  # a step silent this long shows its elapsed time (in place, on a terminal)
 PLAIN_EVERY_S = 30.0  # off a terminal, at most one progress line this often
+KEEP_LOGS = 20  # logs of captured output kept (one per process that captured any), the newest
 
 _lock = threading.RLock()
 _settings: dict[str, Any] = {"progress": True, "verbose": False}
@@ -239,6 +240,8 @@ def log_path() -> Path:
             root.mkdir(parents=True, exist_ok=True)
             _log_path = root / name
             _log_path.touch()
+            for old in sorted(root.glob("*.log"))[:-KEEP_LOGS]:  # the newest KEEP_LOGS runs' logs are kept
+                old.unlink(missing_ok=True)
         except OSError:  # a read-only home: the temporary folder
             _log_path = Path(tempfile.gettempdir()) / f"tinyio-export-{name}"
     return _log_path
