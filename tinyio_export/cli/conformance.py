@@ -56,8 +56,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "check",
         help="compare a port's outputs with the kit",
         description='OUTPUTS: JSON {"windows": {precision: [[vx, vy], ...]}, "trajectory": '
-        "{precision: [[t, x, y], ...]}} or CSV (precision,window,vx,vy | t,x,y | "
-        "precision,t,x,y); docs/streaming-contract.md.",
+        '{precision: [[t, x, y(, vx, vy)], ...]}, "long": {precision: [[t, x, y, vx, vy], ...]}, "inputs": '
+        '{"stream"|"long": {row: [6][window]}}, "counters": {"samples"|"events"|"long": {name: count}}} (any '
+        "subset) or CSV (precision,window,vx,vy | t,x,y[,vx,vy] | precision,t,x,y[,vx,vy]); every failing check "
+        "is listed, margins are printed on a pass; docs/streaming-contract.md.",
     )
     rc.add_check_arguments(check)
     check.set_defaults(func=run)
