@@ -201,7 +201,8 @@ def test_numeric_checks_and_tolerances(exported):
             assert a["tolerance"] == {"max_abs": 2e-2} and check["max_abs_diff"] <= 2e-2
     int8 = _entry(manifest, "int8")
     measured = max(int8["export_check"]["max_abs_diff"], int8["export_check"]["data_max_abs_diff"])
-    assert int8["tolerance"]["max_abs"] == pytest.approx(1.5 * measured, rel=1e-2)
+    # 1.5 x the measured error, capped at the project's rule (a looser tolerance would only be ignored by verify)
+    assert 0 < int8["tolerance"]["max_abs"] <= 1.5 * measured * 1.01
     assert int8["tolerance"]["ate_change_pct"] == 5.0
     q = int8["quantization"]
     assert q["format"] == "QDQ" and q["per_channel"] and q["weight_type"] == "QInt8"

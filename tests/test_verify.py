@@ -418,3 +418,13 @@ def test_real_windows_are_seeded_and_hold_each_channels_extremes(heldout):
 
 def test_check_statuses():
     assert Check("x", "skipped", "").passed and not Check("x", "failed", "").passed
+
+
+def test_the_exported_int8_tolerances_draw_no_warning_from_verifys_defaults(exported):
+    """The export caps each int8 tolerance at the project's rule for verify's default windows: a looser one would
+    only be ignored, with a warning the user cannot act on."""
+    ckpt, out, manifest = exported
+    report = verify(ckpt, out, names=["int8"], require="int8", budget=False)
+    int8 = next(a for a in report.artifacts if a.name == "int8")
+    assert int8.check("tensors").status == "passed", int8.check("tensors").message
+    assert int8.check("tensors").details["warnings"] == []

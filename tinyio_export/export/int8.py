@@ -7,7 +7,13 @@ import numpy as np
 from ..data.check_windows import WINDOW_STEP, NoUsableWindows, crop_sequences, select_windows
 from ..quantize import calibration_windows, default_ate_fn, quantize_int8
 from ..util.runners import load_runner
-from ..verify_rules import INT8_ATE_CHANGE_PCT, int8_error_figures, trajectory_seconds_for
+from ..verify_rules import (
+    INT8_ATE_CHANGE_PCT,
+    int8_error_figures,
+    project_bounds,
+    trajectory_seconds_for,
+    typical_speed,
+)
 from .errors import CheckFailed, ExportInputError
 from .inputs import heldout_folder, load_sequences_for
 from .manifest import max_diffs
@@ -83,17 +89,23 @@ def measured_tolerance(ctx: FormatContext, x: np.ndarray, held_seqs: list, ate_c
         xv = select_windows(held_seqs, ctx.deploy.config.window, 256, 0)[0] if held_seqs else None
     except NoUsableWindows:  # no held-out sequence longer than a window
         xv = None
+    ceilings = project_bounds("int8", typical_speed(want))
     if xv is not None:
         want_v = ctx.reference(xv)
         spread = {k: max(v, int8_error_figures(run(xv), want_v)[k]) for k, v in spread.items()}
+        ceilings = project_bounds("int8", typical_speed(want_v))  # what verify's defaults judge by
     check.update(passed=True, ate_change_pct=ate_change_pct, data_windows=int(len(x)),
                  data_max_abs_diff=wide["max_abs_diff"],
                  data_max_rel_diff=wide["max_rel_diff"], data_error=spread)
-    tolerance = {"max_abs": _bound(measured), "p50_abs": _bound(spread["p50_abs"], INT8_SPREAD_FACTOR),
-                 "p90_abs": _bound(spread["p90_abs"], INT8_SPREAD_FACTOR), "ate_change_pct": INT8_ATE_CHANGE_PCT,
+    # a tolerance may only tighten the project's rule (verify ignores a looser one, with a warning nobody can act
+    # on): each is capped at the project's ceiling for the typical speed of verify's default windows
+    tolerance = {"max_abs": min(_bound(measured), ceilings["max_abs"]),
+                 "p50_abs": min(_bound(spread["p50_abs"], INT8_SPREAD_FACTOR), ceilings["p50_abs"]),
+                 "p90_abs": min(_bound(spread["p90_abs"], INT8_SPREAD_FACTOR), ceilings["p90_abs"]),
+                 "ate_change_pct": INT8_ATE_CHANGE_PCT,
                  "rule": (f"max_abs = {INT8_TOLERANCE_FACTOR} x the largest max abs diff measured on this file "
                           f"(reference inputs and {len(x)} calibration/held-out windows); p50_abs / p90_abs = "
                           f"{INT8_SPREAD_FACTOR} x the larger median / 90th percentile per-window error on those "
-                          "windows and on verify's default held-out windows; verify applies each only where "
-                          "tighter than the project's rules")}
+                          "windows and on verify's default held-out windows; each capped at the project's rule "
+                          "(verify_rules.project_bounds at the typical speed of those windows)")}
     return check, tolerance

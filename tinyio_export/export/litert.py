@@ -13,9 +13,9 @@ fails to prepare on XNNPACK here. The dynamic-range candidate is quantized from 
 (the first, per-sensor stem conv is the one dynamic-range activations hurt most), until one meets it.
 
 The int8 candidates are judged by verify's int8 rules (verify_rules) with the search's margin: the mean ATE on
-the held-out sequences within +-`INT8_SEARCH_MARGIN` x 5 % of the fp32 .tflite's (and on verify's default
-trajectory crops of them, which verify judges), and the median / p90 per-window error below
-`INT8_SEARCH_MARGIN` x the project's int8 ceilings; of those that
+the held-out sequences within +-`INT8_SEARCH_MARGIN` x 5 % of the fp32 .tflite's (and on verify's default int8
+trajectory crops of them, `verify_rules.trajectory_seconds_for`, when those are not the whole data), and the
+median / p90 per-window error below `INT8_SEARCH_MARGIN` x the project's int8 ceilings; of those that
 pass, the fastest (batch 1, one thread, interleaved rounds, median) is kept. Both candidates' figures go into
 the manifest entry; when neither passes the format fails.
 """
@@ -39,7 +39,13 @@ from ..util.errors import ToolMissing, change_pct, first_line
 from ..util.files import atomic_write
 from ..util.runners import litert_runner
 from ..util.timing import interleaved_times
-from ..verify_rules import INT8_ATE_CHANGE_PCT, int8_error_figures, project_bounds, typical_speed
+from ..verify_rules import (
+    INT8_ATE_CHANGE_PCT,
+    int8_error_figures,
+    project_bounds,
+    trajectory_seconds_for,
+    typical_speed,
+)
 from .errors import CheckFailed, ExportInputError
 from .inputs import heldout_folder, load_sequences_for
 from .int8 import measured_tolerance
@@ -49,7 +55,6 @@ from .step import ExportOptions, FormatContext
 INSTALL_HINT = 'pip install -c constraints.txt -e ".[litert]"'
 STATIC_CALIB_WINDOWS = 128  # windows the static candidate is calibrated on (batch 1 through histogram observers)
 LITERT_MAX_FLOAT_LAYERS = 8  # the dynamic-range search's limit, as fp16's: beyond it the file is int8 in name only
-VERIFY_TRAJECTORY_SECONDS = 180.0  # verify's default trajectory crops: a candidate must meet the rule there too
 # a candidate's ATE change must stay within this, not just verify's ±5 %: verify and users judge other crops of
 # other data (dynamic-range int8 of the bundled model: -4.88 % on deploy's 60 s crops, -5.73 % on verify's 180 s)
 ATE_LIMIT_PCT = INT8_SEARCH_MARGIN * INT8_ATE_CHANGE_PCT
@@ -182,9 +187,11 @@ def _ate_fns(opts: ExportOptions, held_seqs: list, window: int) -> dict[str, Cal
     criterion) and verify's default trajectory crops of them (so the export writes no file verify then refuses)."""
     if opts.ate_fn is not None:  # e.g. deploy's, on the crops its verify judges
         return {"the caller's ate_fn": opts.ate_fn}
-    return {"held-out sequences": default_ate_fn(held_seqs, window, 10),
-            "verify's trajectory crops": default_ate_fn(crop_sequences(held_seqs, VERIFY_TRAJECTORY_SECONDS, window),
-                                                        window, WINDOW_STEP)}
+    crops = crop_sequences(held_seqs, trajectory_seconds_for("int8"), window)  # what verify judges int8 files on
+    bases = {"held-out sequences": default_ate_fn(held_seqs, window, WINDOW_STEP)}
+    if [s.n_frames for s in crops] != [s.n_frames for s in held_seqs]:  # more held-out data than verify reads
+        bases["verify's int8 trajectory crops"] = default_ate_fn(crops, window, WINDOW_STEP)
+    return bases
 
 
 def _static_candidate(ctx: FormatContext, calib: np.ndarray) -> Path | str:
