@@ -16,7 +16,7 @@ from ..writes import refuse_overlaps
 from .args import add_window_argument, int_at_least
 
 NAME = "export"
-HELP = "export a checkpoint to ONNX, ORT, TorchScript, lite, mobile-EP, int8, fp16, ExecuTorch"
+HELP = "export a checkpoint to ONNX, ORT, TorchScript, lite, mobile-EP, int8, fp16, ExecuTorch, LiteRT, Core ML"
 DESCRIPTION = (
     "Export the deploy (fused, BatchNorm-free) form of a checkpoint to every phone format into "
     "--out, check each file against the training-form model, and write manifest.json. "
