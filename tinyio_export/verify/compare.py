@@ -75,6 +75,8 @@ class _Graph:
         self.steps: dict[str, np.ndarray] = {}  # a dequantized constant's quantization step, broadcast to it
         self.sig: dict[str, str] = {"": "absent"}
         self.values: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}  # constant -> (value, its step or None)
+        self.quant: dict[str, tuple[str, int | None]] = {}  # dequantized constant -> (stored type, channel axis)
+        self.q_params: dict[str, tuple[Any, ...] | None] = {}  # QuantizeLinear output -> its (scale, zero, axis)
         self.activation_qdq: list[str] = []
         self.relu_on: set[str] = set()  # (relu_free) signatures of the tensors a Relu reads
         self.clamp_on: set[str] = set()  # (dequantize) tensors whose QuantizeLinear clamps at zero, as a Relu does
@@ -129,9 +131,18 @@ class _Graph:
                 self.problems.append(f"{node.name}: a quantization scale that is not a finite number > 0")
             value = (q - zero) * scale
             self._constant(node.output[0], value, np.broadcast_to(np.abs(scale), value.shape))
+            per_channel = scale.ndim > 0 and scale.size > 1
+            self.quant[node.output[0]] = (str(self.consts[node.input[0]].dtype),
+                                          (axis % q.ndim if q.ndim > 1 else 0) if per_channel else None)
             return True
         source = node.input[0]
+        if node.op_type == "DequantizeLinear":  # of an activation: it must undo the QuantizeLinear it reads
+            if source not in self.q_params or not _same_params(self.q_params[source], self._q_params(node)):
+                self.problems.append(f"{node.name or node.output[0]}: a DequantizeLinear of an activation that does "
+                                     "not undo a QuantizeLinear (no QuantizeLinear before it, or another scale or "
+                                     "zero point: a gain or an offset hidden in a Q/DQ pair)")
         if node.op_type == "QuantizeLinear":
+            self.q_params[node.output[0]] = self._q_params(node)
             scale = self.consts.get(node.input[1]) if len(node.input) > 1 else None
             if scale is not None and not (np.isfinite(scale).all() and (np.asarray(scale) > 0).all()):
                 self.problems.append(f"{node.name}: a quantization scale that is not a finite number > 0")
@@ -144,6 +155,95 @@ class _Graph:
             self.sig[node.output[0]] = self.sig[source]
             return True
         return False
+
+    def _q_params(self, node: Any) -> tuple[Any, ...] | None:
+        """A Q or DQ node's (scale, zero point, axis), constants only (None when one is computed)."""
+        scale = self.consts.get(node.input[1]) if len(node.input) > 1 else None
+        has_zero = len(node.input) > 2 and bool(node.input[2])
+        zero = self.consts.get(node.input[2]) if has_zero else None
+        if scale is None or (has_zero and zero is None):
+            return None
+        axis = next((a.i for a in node.attribute if a.name == "axis"), 1)
+        return scale, zero, axis if scale.size > 1 else None
+
+
+def _same_params(a: tuple[Any, ...] | None, b: tuple[Any, ...] | None) -> bool:
+    if a is None or b is None or a[2] != b[2]:
+        return False
+    (sa, za, _), (sb, zb, _) = a, b
+    same_zero = (za is None and zb is None) or (za is not None and zb is not None and za.dtype == zb.dtype
+                                                 and np.array_equal(za, zb))
+    return sa.shape == sb.shape and np.array_equal(sa, sb) and same_zero
+
+
+def _io_signature(model: Any) -> tuple[list[tuple], list[tuple], dict[str, int], int]:
+    """What a caller of the file sees: its inputs and outputs (name, element type, dims; an initializer listed
+    as an input is an input a caller can set), the opsets it is read with, its IR version."""
+    def rows(values: Any) -> list[tuple]:
+        out = []
+        for v in values:
+            t = v.type.tensor_type
+            dims = tuple(d.dim_param or (int(d.dim_value) if d.HasField("dim_value") else "?") for d in t.shape.dim)
+            out.append((v.name, int(t.elem_type), dims if t.HasField("shape") else None))
+        return out
+
+    return (rows(model.graph.input), rows(model.graph.output),
+            {o.domain or "ai.onnx": int(o.version) for o in model.opset_import}, int(model.ir_version))
+
+
+def io_problems(a: Any, b: Any) -> list[str]:
+    """How the interface of ONNX model `a` differs from `b`'s (`_io_signature`), one line each."""
+    (ia, oa, opa, ira), (ib, ob, opb, irb) = _io_signature(a), _io_signature(b)
+    problems = []
+    for label, x, y in (("inputs", ia, ib), ("outputs", oa, ob)):
+        if x != y:
+            problems.append(f"its graph {label} differ from a fresh export's ({_rows_text(x)} here, {_rows_text(y)} "
+                            "there)")
+    if opa != opb or ira != irb:
+        differ = sorted(k for k in set(opa) | set(opb) if opa.get(k) != opb.get(k))
+        problems.append("its opsets or IR version differ from a fresh export's ("
+                        + ", ".join(f"{k} {opa.get(k)} vs {opb.get(k)}" for k in differ[:SHOWN])
+                        + (f"; IR {ira} vs {irb}" if ira != irb else "") + ")")
+    return problems
+
+
+def _rows_text(rows: list[tuple]) -> str:
+    shown = ", ".join(f"{name}:{kind}{list(dims) if dims is not None else ''}" for name, kind, dims in rows[:SHOWN])
+    return "[" + shown + (f", … {len(rows)} in all" if len(rows) > SHOWN else "") + "]"
+
+
+def _int32_bias_problems(model: Any) -> list[str]:
+    """Each int32 constant a QDQ file dequantizes must be the bias of a Conv / Gemm with the scale ONNX Runtime
+    gives it: its input's activation scale times its weight's scale (so a coarse scale cannot hide a changed bias
+    within 'half a step')."""
+    from onnx import numpy_helper
+
+    graph = model.graph
+    consts = {i.name: numpy_helper.to_array(i) for i in graph.initializer}
+    producer = {out: node for node in graph.node for out in node.output}
+
+    def dq_scale(name: str) -> np.ndarray | None:
+        node = producer.get(name)
+        if node is None or node.op_type != "DequantizeLinear" or len(node.input) < 2:
+            return None
+        return consts.get(node.input[1])
+
+    biases = {n.output[0]: n for n in graph.node if n.op_type == "DequantizeLinear" and n.input[0] in consts
+              and consts[n.input[0]].dtype == np.int32}
+    good = set()
+    for node in graph.node:
+        if node.op_type not in ("Conv", "ConvTranspose", "Gemm") or len(node.input) < 3 or node.input[2] not in biases:
+            continue
+        s_bias, s_x, s_w = dq_scale(node.input[2]), dq_scale(node.input[0]), dq_scale(node.input[1])
+        if s_bias is None or s_x is None or s_w is None or s_x.size != 1:
+            continue
+        want = np.asarray(s_x, np.float64).reshape(()) * np.asarray(s_w, np.float64)
+        if np.shape(s_bias) == np.shape(want) or np.size(want) == 1:
+            if np.allclose(np.asarray(s_bias, np.float64), want, rtol=1e-4, atol=0):
+                good.add(node.input[2])
+    bad = sorted(set(biases) - good)
+    return [f"{len(bad)} int32 constant(s) that are not a Conv or Gemm bias with its input's scale times its "
+            f"weight's, from {', '.join(bad[:SHOWN])}"] if bad else []
 
 
 def onnx_graph_problems(got: Path, want: Path, *, dequantize: bool = False, metadata: bool = True) -> list[str]:
@@ -159,8 +259,12 @@ def onnx_graph_problems(got: Path, want: Path, *, dequantize: bool = False, meta
                                       {p.key: p.value for p in b.metadata_props}, "its metadata_props")
     # int8: ONNX Runtime's quantizer drops a Relu whose clamp at zero the next QuantizeLinear's range does anyway,
     # so Relus are left out of the signatures and each of the fresh graph's is looked for as a Relu or such a clamp
+    problems += io_problems(a, b)
+    if dequantize:
+        problems += _int32_bias_problems(a)
     ga, gb = _Graph(a, dequantize, relu_free=dequantize), _Graph(b, False, relu_free=dequantize)
-    problems += ga.problems
+    problems += ga.problems[:SHOWN] + ([f"… ({len(ga.problems)} such nodes in all)"] if len(ga.problems) > SHOWN
+                                       else [])
     lost = gb.relu_on - ga.relu_on - ga.clamp_on
     if lost:
         problems.append(f"{len(lost)} of a fresh export's Relu(s) neither kept nor clamped at zero by a quantizer")
@@ -189,6 +293,7 @@ def _constant_problems(ga: _Graph, gb: _Graph, dequantize: bool) -> list[str]:
     for signature, _, _, inputs in gb.nodes:
         fresh.setdefault(signature, []).append(inputs)
     differ: list[str] = []
+    coarse: list[str] = []
     for signature, _, _, inputs in ga.nodes:
         if not fresh.get(signature):
             continue
@@ -202,12 +307,36 @@ def _constant_problems(ga: _Graph, gb: _Graph, dequantize: bool) -> list[str]:
             elif step is not None and dequantize:
                 bound = step / 2 + 1e-6 * float(np.abs(want).max(initial=0.0)) + 1e-12
                 ok = bool(np.all(np.abs(value.astype(np.float64) - want.astype(np.float64)) <= bound))
+                if ok and not _step_is_the_quantizers(step, want, *ga.quant.get(name, ("int32", None))) \
+                        and name not in coarse:
+                    coarse.append(name)
             else:
                 ok = value.dtype == want.dtype and np.array_equal(value, want)
             if not ok and name not in differ:
                 differ.append(name)
-    return [f"{len(differ)} constant(s) differ from a fresh export's, from {', '.join(differ[:SHOWN])}"] if differ \
-        else []
+    problems = [f"{len(differ)} constant(s) differ from a fresh export's, from {', '.join(differ[:SHOWN])}"] \
+        if differ else []
+    if coarse:
+        problems.append(f"{len(coarse)} constant(s) stored with a coarser step than the quantizer gives the fresh "
+                        f"export's values (max |w| / 127 per channel), from {', '.join(coarse[:SHOWN])}")
+    return problems
+
+
+def _step_is_the_quantizers(step: np.ndarray, want: np.ndarray, stored: str, axis: int | None) -> bool:
+    """An int8 / uint8 constant's step is at most what ONNX Runtime's (and `quantize.weight_only`'s) quantizer
+    derives from the fresh float values: max |w| / 127, per channel along `axis` (per tensor when None); a zero
+    channel is held by the half-step bound alone. int32 biases are held to their scale rule
+    (`_int32_bias_problems`)."""
+    if stored not in ("int8", "uint8"):
+        return True
+    w = np.abs(np.asarray(want, np.float64))
+    if axis is None or w.ndim == 0:
+        derived = np.full(w.shape, w.max(initial=0.0) / 127)
+    else:
+        others = tuple(k for k in range(w.ndim) if k != axis)
+        derived = np.broadcast_to(w.max(axis=others, keepdims=True) / 127 if others else w / 127, w.shape)
+    s = np.asarray(step, np.float64)
+    return bool(np.all((derived <= 0) | (s <= derived * (1 + 1e-4) + 1e-30)))
 
 
 def metadata_problems(got: Mapping[str, str], want: Mapping[str, str], where: str) -> list[str]:
