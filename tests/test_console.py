@@ -83,6 +83,11 @@ def test_progress_off_a_terminal_is_occasional_plain_lines(capsys, monkeypatch):
 
 def test_a_long_silent_step_says_it_is_still_running(capsys, monkeypatch):
     monkeypatch.setattr(console, "PLAIN_EVERY_S", 0.3)
+    # the module's state as a fresh command has it (earlier tests run commands with --json, or leave a bar)
+    monkeypatch.setattr(console, "_bars", [])
+    monkeypatch.setattr(console, "_steps", [])
+    monkeypatch.setattr(console, "_outer", None)
+    monkeypatch.setitem(console._settings, "progress", True)
     with console.step("a long conversion"):
         time.sleep(1.6)
     lines = capsys.readouterr().err.splitlines()
