@@ -27,6 +27,16 @@ def test_units_and_sign_from_the_orientation(factor, unit, sign):
     assert (c.note is None) == (factor == 1.0)
 
 
+@pytest.mark.parametrize("glitch", [3e6, -3e6])
+def test_one_absurd_sample_does_not_flip_the_convention(glitch):
+    _, _, accel, q = _walk()
+    accel = accel.copy()
+    accel[len(accel) // 2] = (0.0, 0.0, glitch)  # one glitch, along world z as the phone is held
+    c = conventions.accel_convention(accel, q)
+    assert (c.unit, c.sign, c.factor) == ("m/s^2", "android", 1.0)
+    assert conventions.world_vertical(accel, q) == pytest.approx(1.0, abs=0.05)
+
+
 def test_without_orientation_g_means_coremotion_unless_the_platform_says():
     _, _, accel, _ = _walk()
     assert conventions.accel_convention(-accel / G).factor == pytest.approx(-G)  # g: CoreMotion's sign

@@ -83,9 +83,10 @@ def accel_unit(accel) -> Optional[str]:
 
 
 def world_vertical(accel, q) -> float:
-    """Mean world ``z`` of ``accel`` rotated by ``q`` (device -> world), over the median ``|a|``: about +1
+    """Median world ``z`` of ``accel`` rotated by ``q`` (device -> world), over the median ``|a|``: about +1
     in Android's convention, -1 in iOS's, near 0 when the quaternion's world is not gravity-aligned (NaN
-    without finite samples)."""
+    without finite samples). Medians, not means: one absurd sample (a glitch of 3e6 m/s^2) must not flip
+    the sign of a whole recording."""
     a, q = np.asarray(accel, np.float64), np.asarray(q, np.float64)
     idx = _spread(a.shape[0])
     a, q = a[idx], q[idx]
@@ -94,7 +95,7 @@ def world_vertical(accel, q) -> float:
         return float("nan")
     a, q = a[ok], q[ok] / np.linalg.norm(q[ok], axis=1, keepdims=True)
     norm = float(np.median(np.linalg.norm(a, axis=1)))
-    return float(np.mean(quat_rotate(q, a)[:, 2]) / norm) if norm > 0 else float("nan")
+    return float(np.median(quat_rotate(q, a)[:, 2]) / norm) if norm > 0 else float("nan")
 
 
 @dataclass
