@@ -25,7 +25,7 @@ from ..evaluate import evaluate_sequences, torch_predictor
 from ..export.formats import FORMATS, operator_config_path
 from ..export.manifest import REFERENCE_COUNT, REFERENCE_NAME, reference_inputs
 from ..util.errors import first_line
-from ..util.files import artifact_exists
+from ..util.files import artifact_exists, artifact_size
 from ..util.mlpackage import reference_weights
 from ..util.runners import cannot_run_here, load_runner
 from ..util.runs import run_torch
@@ -215,16 +215,27 @@ def artifact_result(entry: Mapping[str, Any], directory: Path, config: Any, mani
                     inputs: CheckInputs, ref: dict, ref_traj: dict,
                     weights: Callable[[], Mapping[str, Any]] | None = None,
                     made: FreshExport | None = None,
-                    int8_traj: Callable[[], dict] | None = None) -> ArtifactResult:
+                    int8_traj: Callable[[], dict] | None = None, size_limit: int | None = None) -> ArtifactResult:
     """Every check of one manifest entry: file, contents, structure, then (when it runs here) tensors, batches and
     trajectories.
 
     `weights()`: the deploy model's conv/linear tensors, for the contents of files whose weights can be read
     but not run here (Core ML packages off macOS); `made`: the fresh exports the structure is compared with (and
     the metadata the exporter writes); `int8_traj()`: the checkpoint model's trajectories on `inputs.int8_sequences`
-    (computed once, when the first int8 file needs them)."""
+    (computed once, when the first int8 file needs them); `size_limit`: the most bytes a file of this checkpoint's
+    model can hold (`artifact_size_limit`): a larger one is failed unread."""
     res = ArtifactResult(name=entry["name"], format=entry["format"], precision=entry["precision"],
                          runtime=entry["runtime"], path=entry["path"], size_bytes=entry.get("size_bytes"))
+    path = directory / entry["path"]
+    size = artifact_size(path) if size_limit is not None and artifact_exists(path) else 0
+    if size_limit is not None and size > size_limit:
+        res.size_bytes = size
+        res.checks.append(Check("file", "failed", f"{path.name} holds {size:,} bytes: more than any file of this "
+                                                  f"checkpoint's model can ({size_limit:,}; `artifact_size_limit`): "
+                                                  "not read", {"size_bytes": size, "size_limit": size_limit}))
+        res.checks += [Check(name, "skipped", "not read: the file is larger than the model can be")
+                       for name in ("contents", "structure", "tensors", "batches", "trajectories")]
+        return res
     res.checks.append(timed(lambda: file_check(entry, directory)))
     file_result = res.checks[-1]
     if file_result.details.get("size_bytes") is not None:
@@ -265,6 +276,18 @@ def artifact_result(entry: Mapping[str, Any], directory: Path, config: Any, mani
     return res
 
 
+SIZE_FACTOR, SIZE_SLACK = 3, 64 << 20  # bytes per float32 parameter or buffer, times this, plus this
+
+
+def artifact_size_limit(ckpt: Any) -> int:
+    """The most bytes an exported file (or package) of this checkpoint can hold: 3 x its parameters and buffers as
+    float32 (a file holds the weights once, in float32 at most; the bundled checkpoint's files are 0.28 x to
+    1.04 x), plus 64 MiB for graph, code and metadata. Derived from the checkpoint, never from the manifest: a
+    file beyond it is not the model, and is not read (a file of many GB would exhaust memory when loaded)."""
+    count = sum(int(t.numel()) for t in ckpt.model.state_dict().values())
+    return SIZE_FACTOR * 4 * count + SIZE_SLACK
+
+
 def unexported_results(manifest: Mapping[str, Any], wanted: set[str] | None, require: Sequence[str]) -> list:
     """The formats the manifest lists as failed (failed here too) or skipped (failed when required)."""
     results = []
@@ -297,9 +320,13 @@ def derived_checks(directory: Path, manifest: Mapping[str, Any], ckpt: Any, cali
     checks of each one's content against its regeneration: reference inputs, operator config, conformance kit."""
     expected, checks = {REFERENCE_NAME}, []
     problems, warnings = reference_problems(directory, manifest, ckpt, calibration)
+    what = ("regenerated (seeded and calibration windows, the checkpoint's outputs on them): the same" if not warnings
+            else "its seeded windows regenerated and the checkpoint's outputs on all of its windows: the same")
     checks.append(Check("reference_inputs", "failed" if problems else "passed",
-                        "; ".join(problems) if problems else "regenerated (seeded and calibration windows, the "
-                        "checkpoint's outputs on them): the same", {"warnings": warnings}))
+                        "; ".join(problems) if problems else what, {"warnings": warnings}))
+    if warnings and not problems:  # the manifest's calibration path is a claim: what cannot be read is not run
+        checks.append(Check("reference_calibration", "skipped", f"not run: {warnings[0]}",
+                            {"not_run_here": warnings[0]}))
     names = {a["name"] for a in manifest["artifacts"]}
     if "ort" in names:
         config_name = operator_config_path(ckpt.config.arch)
@@ -363,13 +390,14 @@ def _verify(ckpt: Any, artifact_dir: str | os.PathLike, *, data: Any, budget: An
 
     calibration = calibration_for(manifest, config)
     made = FreshExport(ckpt, *regenerated_reference(ckpt, manifest, calibration))
+    size_limit = artifact_size_limit(ckpt)
     try:
         for entry in manifest["artifacts"]:
             if wanted is not None and entry["name"] not in wanted:
                 continue
             with step(f"{entry['name']} ({entry['format']}, {entry['precision']}, {entry['runtime']})", quiet) as note:
                 res = artifact_result(entry, directory, config, manifest, inputs, ref, ref_traj, weights, made,
-                                      int8_traj)
+                                      int8_traj, size_limit)
                 note["detail"] = (
                     "ok" if res.passed else "FAILED: " + "; ".join(c.name for c in res.checks if c.status == "failed")
                 )

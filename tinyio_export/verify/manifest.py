@@ -78,6 +78,10 @@ def _manifest_problems(m: Any, directory: Path) -> list[str]:
         if isinstance(a.get("path"), str) and root not in (root / a["path"]).resolve().parents:
             problems.append(f"{label}: path {a['path']!r} leaves the artifact directory")
         problems += [f"{label}: {p}" for p in tolerance_problems(a.get("tolerance"))]
+    names = [a.get("name") for a in arts if isinstance(a, dict)]
+    repeated = sorted({str(n) for n in names if names.count(n) > 1})
+    if repeated:
+        problems.append(f"artifacts lists {', '.join(repeated)} more than once (the exporter writes each format once)")
     for key in ("skipped", "failed"):
         if not isinstance(m.get(key, []), list):
             problems.append(f"{key} is not a list")
@@ -132,6 +136,26 @@ def required_results(manifest: Mapping[str, Any], require: Sequence[str]) -> lis
                            checks=[Check("export", "failed", message)]) for name, message in out]
 
 
+def special_entries(directory: Path) -> list[str]:
+    """Every symlink (to a file or a folder, inside a package too) and every entry that is neither a regular file
+    nor a folder (a FIFO, a socket, a device) under `directory`, as 'path -> target' / 'path (a FIFO)'; walked
+    without following links. A symlink's target can change after verify, or lie outside the folder, and an app
+    or a CI job that copies the folder takes what it points to."""
+    import stat
+
+    out = []
+    for root, dirs, files in os.walk(directory, followlinks=False):
+        for name in sorted(dirs + files):
+            path = Path(root) / name
+            rel = path.relative_to(directory).as_posix()
+            mode = path.lstat().st_mode
+            if stat.S_ISLNK(mode):
+                out.append(f"{rel} -> {os.readlink(path)}")
+            elif not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                out.append(f"{rel} (not a regular file)")
+    return sorted(out)
+
+
 def folder_result(manifest: Mapping[str, Any], directory: Path, expected_files: set[str] | None = None,
                   derived: list[Check] | None = None) -> ArtifactResult:
     """Every file in the folder is the manifest, an artifact (or inside a package artifact), or one of its hashed
@@ -141,6 +165,7 @@ def folder_result(manifest: Mapping[str, Any], directory: Path, expected_files: 
 
     known = {MANIFEST_NAME} | {a["path"] for a in manifest["artifacts"]}
     problems, warnings, checked = [], [], []
+    foreign: list[str] = []
     if expected_files is not None:
         listed = {item["path"] for item in manifest.get("files", []) or []}
         foreign = sorted(listed - expected_files)
@@ -151,10 +176,17 @@ def folder_result(manifest: Mapping[str, Any], directory: Path, expected_files: 
         if unlisted:
             problems.append(f"the exporter writes {', '.join(unlisted[:4])} for these artifacts, but the manifest's "
                             "files does not list " + ("it" if len(unlisted) == 1 else f"them ({len(unlisted)})"))
+    foreign_paths = set(foreign) if expected_files is not None else set()
+    odd = special_entries(directory)
+    if odd:
+        problems.append(f"{len(odd)} entr{'y' if len(odd) == 1 else 'ies'} the exporter never writes (it writes "
+                        f"regular files and folders only): {', '.join(odd[:4])}" + (" …" if len(odd) > 4 else ""))
     for item in manifest.get("files", []) or []:
         known.add(item["path"])
         path = directory / item["path"]
-        if not path.is_file():
+        if item["path"] in foreign_paths:  # named above: not read (it may be anything, of any size)
+            continue
+        if path.is_symlink() or not path.is_file():
             problems.append(f"{item['path']} is missing")
         elif file_sha256(path) != item["sha256"]:
             problems.append(f"{item['path']} changed after export (sha256 {file_sha256(path)[:12]}… != manifest "

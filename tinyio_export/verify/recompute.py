@@ -308,10 +308,14 @@ def reference_problems(directory: Path, manifest: Mapping[str, Any], ckpt: Any,
     problems, warnings = [], []
     if isinstance(calibration, str):  # the data part cannot be regenerated: the seeded part and the outputs can
         warnings.append(f"{REFERENCE_NAME}: the calibration windows were not regenerated ({calibration})")
-        want, _ = reference_inputs(config.window, count=count, data_windows=None, channels=config.in_channels)
-        n_random = want.shape[0]
-        got = np.asarray(inputs)[-n_random:] if np.asarray(inputs).shape[0] >= n_random else np.asarray(inputs)
-        if got.shape != want.shape or not np.array_equal(got, want):
+        claimed_data = (manifest.get("reference_inputs") or {}).get("data_windows", count // 2)
+        n_data = claimed_data if isinstance(claimed_data, int) and not isinstance(claimed_data, bool) and \
+            0 <= claimed_data <= count // 2 else count // 2
+        # the seeded windows follow the calibration ones, drawn from one stream: the first count - n_data of it
+        want = reference_inputs(config.window, count=count, data_windows=None, channels=config.in_channels)[0]
+        want = want[:count - n_data]
+        got = np.asarray(inputs)
+        if got.shape[0] != count or got.shape[1:] != want.shape[1:] or not np.array_equal(got[n_data:], want):
             problems.append(f"{REFERENCE_NAME}: its seeded windows are not the exporter's")
     else:
         want, _ = reference_inputs(config.window, count=count, data_windows=calibration, channels=config.in_channels)
