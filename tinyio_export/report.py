@@ -22,7 +22,9 @@ ARTIFACT_HEADERS = ["format", "file", "size", "max |Δv| (m/s)", "ATE (m)", "RTE
 ARTIFACT_TERMS = [
     "max |Δv|: the largest velocity difference from the training-form model on verify's windows; ΔATE: the "
     "change of the mean ATE against it. ATE / RTE / PDE: verify's offline RoNIN reconstruction of the held-out "
-    "sequences.",
+    "sequences (the first check seconds of each; an int8 file's rows on 4 x that, as far as it goes: its "
+    "per-window error is noise, so its ΔATE is judged on more data, verify_rules.trajectory_seconds_for; its ATE "
+    "is not comparable with the other rows', its ΔATE is).",
     "latency (ms): the one latency figure of this run per artifact: the median wall time of one call on one window "
     "(batch 1), one thread, each artifact in its own runtime, timed in interleaved rounds in deploy's latency step. "
     "Times printed by the export's precision searches only rank the candidates against each other.",
