@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from .. import console
 from ..checkpoint import load_checkpoint
 from ..export.formats import DEFAULT_REQUIRED
 from ..util.errors import EXIT_CHECK_FAILED, EXIT_OK, UsageError
@@ -24,18 +25,20 @@ def run(args: Any) -> int:
             output_file(path, flag, parent_made=True)  # a directory is refused before the checks run, not after
     checkpoint = load_checkpoint(args.checkpoint, window=args.window) if args.window is not None else args.checkpoint
     try:
-        report = verify(
-            checkpoint,
-            args.artifact_dir,
-            data=args.data,
-            budget=args.budget,
-            windows=args.windows,
-            trajectory_seconds=args.seconds,
-            threads=args.threads,
-            progress=not args.json,
-            require=args.require,
-            fresh_seed=args.fresh_seed,
-        )
+        # the runtimes' own logs while the files load and run (XNNPACK, LiteRT, ExecuTorch): captured, summarised
+        with console.captured("verify"):
+            report = verify(
+                checkpoint,
+                args.artifact_dir,
+                data=args.data,
+                budget=args.budget,
+                windows=args.windows,
+                trajectory_seconds=args.seconds,
+                threads=args.threads,
+                progress=not args.json,
+                require=args.require,
+                fresh_seed=args.fresh_seed,
+            )
     except VerifyInputError as exc:
         raise UsageError(str(exc)) from None
     if args.junit:
