@@ -18,7 +18,7 @@ from ..profile import profile_model
 from ..util.errors import change_pct, first_line
 from ..util.files import artifact_exists, artifact_sha256, artifact_size
 from ..util.runs import run_torch
-from ..verify_rules import effective_bounds, int8_error_figures, typical_speed
+from ..verify_rules import effective_bounds, int8_error_figures, project_bounds, typical_speed
 from .compare import metadata_problems
 from .results import BudgetResult, Check
 
@@ -326,12 +326,16 @@ def batch_check(entry: Mapping[str, Any], runner: Callable, x: np.ndarray, kinds
     median bound); fp32 / fp16: max |dv| <= tol on real and still windows, tol * (1 + |v_ref|) on edge cases;
     int8: the median and the max of the per-window error on real windows within their bounds (a p90 of a few
     dozen windows drawn afresh is too noisy to judge by: the tensor check judges it), the still-phone windows'
-    median within the p90 bound; edge cases only finite. Any non-finite output fails."""
+    median within the p90 bound; edge cases only finite. Any non-finite output fails. int8's max is judged here
+    by the project's rule alone: a manifest's `max_abs` is the largest error measured on the export's windows, a
+    tail figure that windows drawn afresh exceed at random (the tensor check holds the fixed windows to it)."""
     bounds, notes = _bounds(entry, speed)
     kinds = np.asarray(kinds)
     real, still, edge = kinds == "real", kinds == "still", kinds == "edge"
     int8 = entry["precision"] == "int8"
     same_tol = bounds["p50_abs"] if int8 else bounds["max_abs"]
+    if int8:
+        bounds = {**bounds, "max_abs": project_bounds("int8", speed)["max_abs"]}
     problems, per_batch = [], {}
     whole = np.asarray(runner(x), np.float64).reshape(-1, 2) if len(x) else np.zeros((0, 2))
     for batch in batches:
