@@ -10,7 +10,7 @@ from the checkpoint) fails unread.
 import os
 import shutil
 
-from _faults import copy_export, entry
+from _faults import copy_export, entry, write_manifest
 from test_recompute import _folder_checks, _rehash
 
 from tinyio_export import load_checkpoint, verify
@@ -25,7 +25,9 @@ def test_a_kit_file_made_a_symlink_to_a_same_content_file_fails(tmp_path):
     shutil.copyfile(art / "conformance" / "README.md", art / "notes.md")  # a stray non-model file: a warning
     (art / "conformance" / "README.md").unlink()
     os.symlink("../notes.md", art / "conformance" / "README.md")
-    _rehash(art)
+    manifest = _rehash(art)
+    manifest["files"] = [f for f in manifest["files"] if f["path"] != "notes.md"]  # left unlisted: a warning
+    write_manifest(art, manifest)
     check = _folder_checks(ckpt, art).check("files")
     assert check.status == "failed" and "conformance/README.md -> ../notes.md" in check.message, check.message
 
